@@ -1,0 +1,459 @@
+"""Scenario configuration: one parameter table shared by the simulator and the ROS nodes.
+
+A scenario file is a ros2 params file (``--ros-args --params-file FILE``) with a section per
+node (``exosystem``, ``regulator``, ``plant``), the wildcard section ``/**`` for parameters
+every node needs (group, reference directions, exosystem frequencies, control period), and a
+``simulation`` section read only by the simulator.  :data:`PARAMETERS` declares every
+parameter once (type, default, range, description); nodes declare their ROS parameters from
+it and the simulator validates files against it, so both reject the same bad values with the
+same message ``section.name: ...``.
+"""
+
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+import yaml
+
+from . import lie
+from .control.exosystem import constant_velocity_model, Exosystem, Harmonic, harmonic_exosystem
+from .control.measurements import MeasurementModel
+from .control.regulator import RegulatorConfig
+from .control.theorem1 import Gains
+from .lie.base import MatrixLieGroup
+
+SECTIONS = ('exosystem', 'regulator', 'plant', 'simulation')
+SHARED = '/**'
+INF = float('inf')
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: kind is 'double', 'double_array', 'integer', 'bool' or 'string'."""
+
+    name: str
+    kind: str
+    default: Any
+    description: str
+    low: float = -INF
+    high: float = INF
+    low_open: bool = False
+    choices: tuple[str, ...] = ()
+
+    def range_text(self) -> str:
+        """Allowed values as text, for error messages and descriptors."""
+        if self.choices:
+            return 'one of ' + ', '.join(self.choices)
+        if self.kind == 'bool':
+            return 'true or false'
+        parts = []
+        if self.low > -INF:
+            parts.append(('> ' if self.low_open else '>= ') + f'{self.low:g}')
+        if self.high < INF:
+            parts.append(f'<= {self.high:g}')
+        return ' and '.join(parts) if parts else 'any finite value'
+
+
+def _p(name, kind, default, description, **kw) -> ParamSpec:
+    return ParamSpec(name, kind, default, description, **kw)
+
+
+GROUP_NAMES = ('SO3', 'SE2', 'SE3', 'SL3')
+
+#: Parameters of each section; '/**' parameters are visible to every node.
+PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
+    SHARED: (
+        _p('group', 'string', 'SO3', 'matrix Lie group of plant and exosystem',
+           choices=GROUP_NAMES),
+        _p('reference_directions', 'double_array', [1.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+           'known reference vectors y°_i, concatenated (n values each; SO(3): unit '
+           'directions in the exosystem frame)'),
+        _p('harmonic_frequencies', 'double_array', [1.0, 5.0, 7.0],
+           'frequencies (rad/s) of the exosystem velocity, known to the internal model',
+           low=0.0, low_open=True),
+        _p('include_constant', 'bool', False,
+           'exosystem velocity has a constant term (modelled by the internal model)'),
+        _p('control_period', 'double', 0.01, 'control period dt (s)', low=1e-5, high=1.0),
+    ),
+    'exosystem': (
+        _p('harmonic_amplitudes', 'double_array', [1.0, 0.0, 0.0, 0.0, 2.0, 0.0,
+                                                   0.0, 0.0, 3.0],
+           'velocity amplitude vector per frequency (k values each, rad/s or m/s)'),
+        _p('harmonic_phases', 'double_array', [],
+           'phase (rad) per frequency and axis (k values each); empty = all zero'),
+        _p('constant_velocity', 'double_array', [],
+           'constant velocity term (k values); empty = zero'),
+        _p('initial_attitude_ypr_deg', 'double_array', [],
+           'SO(3) initial attitude of the exosystem: yaw, pitch, roll (deg, Z-Y-X); '
+           'empty = use initial_pose'),
+        _p('initial_pose', 'double_array', [],
+           'initial X_d(0) as an n x n row-major matrix; empty = identity'),
+    ),
+    'regulator': (
+        _p('mode', 'string', 'backstepping',
+           'backstepping: torque (Prop. 3); kinematic: body rate (Prop. 2); '
+           'general: Theorem 1 body velocity on any group',
+           choices=('backstepping', 'kinematic', 'general')),
+        _p('law', 'string', 'corrected',
+           'backstepping law: corrected (Lyapunov-consistent) or printed (as in the paper)',
+           choices=('corrected', 'printed')),
+        _p('internal_model', 'string', 'full',
+           'full: exosystem model S, C; constant: S = 0, C = I (ACC15 PI); '
+           'none: proportional feedback only (k_i = 0)', choices=('full', 'constant', 'none')),
+        _p('k_p', 'double', 2.0, 'proportional gain k_p', low=0.0, low_open=True, high=1e6),
+        _p('k_i', 'double', 0.4, 'internal-model gain k_I', low=0.0, high=1e6),
+        _p('k_d', 'double', 2.0, 'rate gain k_D (backstepping)', low=0.0, high=1e6),
+        _p('inertia', 'double_array', [2.0, 1.5, 1.0],
+           "controller's inertia J (kg m^2): 3 diagonal entries or 9 row-major"),
+        _p('direction_weights', 'double_array', [],
+           'positive weight per reference direction; empty = all 1', low=0.0, low_open=True),
+        _p('reference_element', 'double_array', [],
+           'X_r as an n x n row-major matrix; empty = identity'),
+        _p('initial_attitude_ypr_deg', 'double_array', [],
+           "regulator's initial attitude estimate (deg, Z-Y-X), SO(3); empty = identity"),
+        _p('feedforward', 'bool', False,
+           'baseline: subscribe to the inertial reference velocity and use it instead of '
+           'the internal model'),
+    ),
+    'plant': (
+        _p('model', 'string', 'auto',
+           'rigid_body (torque input), kinematic (velocity input) or auto (from '
+           'regulator mode: backstepping -> rigid_body)',
+           choices=('auto', 'rigid_body', 'kinematic')),
+        _p('inertia', 'double_array', [2.0, 1.5, 1.0],
+           'true inertia J (kg m^2): 3 diagonal entries or 9 row-major'),
+        _p('initial_attitude_ypr_deg', 'double_array', [],
+           'initial attitude R(0) (deg, Z-Y-X), SO(3); empty = use initial_pose'),
+        _p('initial_pose', 'double_array', [],
+           'initial X(0) as an n x n row-major matrix (general groups); empty = identity'),
+        _p('initial_rate', 'double_array', [0.0, 0.0, 0.0], 'initial body rate (rad/s)'),
+        _p('integrator_substeps', 'integer', 1,
+           'RKMK4 substeps per control period', low=1, high=10000),
+        _p('direction_noise_std', 'double', 0.0,
+           'std of Gaussian noise added to each measured direction', low=0.0, high=10.0),
+        _p('rate_noise_std', 'double', 0.0, 'std of Gaussian gyro noise (rad/s)',
+           low=0.0, high=100.0),
+        _p('noise_seed', 'integer', 0, 'seed of the measurement noise', low=0, high=2**31 - 1),
+    ),
+    'simulation': (
+        _p('duration', 'double', 400.0, 'simulated time (s)', low=0.0, low_open=True,
+           high=1e7),
+        _p('mode', 'string', 'continuous',
+           'continuous: law inside the integrator stages; sampled: zero-order hold at '
+           'control_period, as the ROS node does', choices=('continuous', 'sampled')),
+        _p('dt', 'double', 0.0, 'integration step (s) of continuous mode; 0 = control_period',
+           low=0.0, high=1.0),
+    ),
+}
+
+
+def spec(section: str, name: str) -> ParamSpec:
+    """Return the ParamSpec of `section.name` (KeyError with the known names otherwise)."""
+    for item in PARAMETERS[section]:
+        if item.name == name:
+            return item
+    raise KeyError(f'{section}.{name}: unknown parameter')
+
+
+def node_parameters(section: str) -> tuple[ParamSpec, ...]:
+    """Parameters a node declares: the shared ones plus its own section."""
+    return PARAMETERS[SHARED] + PARAMETERS[section]
+
+
+def check_value(section: str, item: ParamSpec, value: Any) -> Any:
+    """Validate and normalise one value; ValueError 'section.name: ...' otherwise."""
+    where = f'{section}.{item.name}'
+    if item.kind == 'string':
+        if not isinstance(value, str):
+            raise ValueError(f'{where}: expected a string ({item.range_text()}), got {value!r}')
+        if item.choices and value not in item.choices:
+            raise ValueError(f'{where}: must be {item.range_text()}, got {value!r}')
+        return value
+    if item.kind == 'bool':
+        if not isinstance(value, bool):
+            raise ValueError(f'{where}: expected true or false, got {value!r}')
+        return value
+    if item.kind == 'integer':
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ValueError(f'{where}: expected an integer ({item.range_text()}), '
+                             f'got {value!r}')
+        _check_range(where, item, float(value))
+        return int(value)
+    if item.kind == 'double':
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+            raise ValueError(f'{where}: expected a number ({item.range_text()}), got {value!r}')
+        _check_range(where, item, float(value))
+        return float(value)
+    if item.kind == 'double_array':
+        if not isinstance(value, (list, tuple, np.ndarray)):
+            raise ValueError(f'{where}: expected a list of numbers, got {value!r}')
+        out = []
+        for j, v in enumerate(value):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)):
+                raise ValueError(f'{where}[{j}]: expected a number, got {v!r}')
+            _check_range(f'{where}[{j}]', item, float(v))
+            out.append(float(v))
+        return out
+    raise AssertionError(item.kind)
+
+
+def _check_range(where: str, item: ParamSpec, v: float) -> None:
+    ok = math.isfinite(v) and v <= item.high and (
+        v > item.low if item.low_open else v >= item.low)
+    if not ok:
+        raise ValueError(f'{where}: must be {item.range_text()}, got {v!r}')
+
+
+def resolve(section: str, values: dict[str, Any]) -> dict[str, Any]:
+    """Defaults of `section` (shared + own) overridden by `values`, all validated."""
+    out = {}
+    known = {item.name: item for item in node_parameters(section)}
+    for name, value in values.items():
+        if name not in known and name != 'use_sim_time':
+            raise ValueError(f'{section}.{name}: unknown parameter (known: '
+                             f'{", ".join(sorted(known))})')
+    for name, item in known.items():
+        out[name] = check_value(section, item, values.get(name, item.default))
+    return out
+
+
+# --------------------------------------------------------------------------- builders
+def _matrix(where: str, flat: Sequence[float], n: int) -> Optional[np.ndarray]:
+    if len(flat) == 0:
+        return None
+    if len(flat) != n * n:
+        raise ValueError(f'{where}: expected {n * n} values (an {n} x {n} row-major matrix), '
+                         f'got {len(flat)}')
+    return np.asarray(flat, dtype=float).reshape(n, n)
+
+
+def _inertia(where: str, flat: Sequence[float]) -> np.ndarray:
+    if len(flat) == 3:
+        J = np.diag(flat)
+    elif len(flat) == 9:
+        J = np.asarray(flat, dtype=float).reshape(3, 3)
+    else:
+        raise ValueError(f'{where}: expected 3 diagonal entries or 9 row-major values, '
+                         f'got {len(flat)}')
+    if np.max(np.abs(J - J.T)) > 1e-9 * max(1.0, np.max(np.abs(J))):
+        raise ValueError(f'{where}: must be symmetric, got {J.tolist()}')
+    eig = np.linalg.eigvalsh(J)
+    if eig[0] <= 0.0:
+        raise ValueError(f'{where}: must be positive definite, eigenvalues {eig.tolist()}')
+    return J
+
+
+def ypr_to_matrix(ypr_deg: Sequence[float]) -> np.ndarray:
+    """Rotation R = Rz(yaw) Ry(pitch) Rx(roll) from degrees, (3, 3)."""
+    return Rotation.from_euler('ZYX', ypr_deg, degrees=True).as_matrix()
+
+
+def _initial_element(section: str, group: MatrixLieGroup, values: dict) -> np.ndarray:
+    ypr = values.get('initial_attitude_ypr_deg', [])
+    if ypr:
+        if group.name != 'SO3':
+            raise ValueError(f'{section}.initial_attitude_ypr_deg: only for group SO3 '
+                             f'(group is {group.name}); use {section}.initial_pose')
+        if len(ypr) != 3:
+            raise ValueError(f'{section}.initial_attitude_ypr_deg: expected 3 values '
+                             f'(yaw, pitch, roll in degrees), got {len(ypr)}')
+        return ypr_to_matrix(ypr)
+    X = _matrix(f'{section}.initial_pose', values.get('initial_pose', []), group.matrix_dim)
+    if X is None:
+        return np.eye(group.matrix_dim)
+    group.check_element(X, name=f'{section}.initial_pose')
+    return X
+
+
+def _directions(values: dict, group: MatrixLieGroup) -> np.ndarray:
+    flat = values['reference_directions']
+    n = group.matrix_dim
+    if len(flat) == 0 or len(flat) % n:
+        raise ValueError(f'/**.reference_directions: expected a multiple of {n} values '
+                         f'({group.name} acts on R^{n}), got {len(flat)}')
+    return np.asarray(flat, dtype=float).reshape(-1, n)
+
+
+def build_exosystem(values: dict) -> tuple[Exosystem, np.ndarray]:
+    """True exosystem (S, C, w0) and X_d(0) from resolved 'exosystem' values."""
+    group = lie.get_group(values['group'])
+    k = group.tangent_dim
+    freqs = values['harmonic_frequencies']
+    amps = values['harmonic_amplitudes']
+    phases = values['harmonic_phases'] or [0.0] * (k * len(freqs))
+    if len(amps) != k * len(freqs):
+        raise ValueError(f'exosystem.harmonic_amplitudes: expected {k} values per frequency '
+                         f'({len(freqs)} frequencies -> {k * len(freqs)}), got {len(amps)}')
+    if len(phases) != k * len(freqs):
+        raise ValueError(f'exosystem.harmonic_phases: expected {k * len(freqs)} values '
+                         f'({k} per frequency) or none, got {len(phases)}')
+    harmonics = [Harmonic(f, amps[j * k:(j + 1) * k], phases[j * k:(j + 1) * k])
+                 for j, f in enumerate(freqs)]
+    const = values['constant_velocity'] or None
+    if const is not None and not values['include_constant']:
+        raise ValueError('exosystem.constant_velocity: set /**.include_constant: true so the '
+                         'internal model knows about the constant term')
+    if const is not None and len(const) != k:
+        raise ValueError(f'exosystem.constant_velocity: expected {k} values, got {len(const)}')
+    if not harmonics and not values['include_constant']:
+        raise ValueError('/**.harmonic_frequencies: empty; give at least one frequency or set '
+                         '/**.include_constant: true')
+    exo = harmonic_exosystem(harmonics, k, constant=const,
+                             include_constant=values['include_constant'])
+    return exo, _initial_element('exosystem', group, values)
+
+
+def build_regulator(values: dict) -> RegulatorConfig:
+    """RegulatorConfig from resolved 'regulator' values (what the regulator knows)."""
+    group = lie.get_group(values['group'])
+    k = group.tangent_dim
+    y_ring = _directions(values, group)
+    weights = values['direction_weights'] or None
+    if weights is not None and len(weights) != y_ring.shape[0]:
+        raise ValueError(f'regulator.direction_weights: expected {y_ring.shape[0]} values (one '
+                         f'per reference direction), got {len(weights)}')
+    X_r = _matrix('regulator.reference_element', values['reference_element'],
+                  group.matrix_dim)
+    if X_r is not None:
+        group.check_element(X_r, name='regulator.reference_element')
+    meas = MeasurementModel(y_ring, X_r=X_r, weights=weights)
+    k_i = values['k_i']
+    model = values['internal_model']
+    if model == 'full':
+        freqs = values['harmonic_frequencies']
+        exo = harmonic_exosystem([Harmonic(f, [0.0] * k) for f in freqs], k,
+                                 include_constant=values['include_constant'])
+    else:
+        exo = constant_velocity_model(k)
+        if model == 'none':
+            k_i = 0.0
+    mode = values['mode']
+    if group.name != 'SO3' and mode != 'general':
+        raise ValueError(f"regulator.mode: '{mode}' needs group SO3; use 'general' for "
+                         f'{group.name}')
+    return RegulatorConfig(
+        mode=mode, gains=Gains(values['k_p'], k_i, values['k_d']), internal_model=exo,
+        measurements=meas, group=group, law=values['law'],
+        inertia=_inertia('regulator.inertia', values['inertia']))
+
+
+def regulator_initial_attitude(values: dict) -> np.ndarray:
+    """Regulator's initial attitude estimate (SO(3) from ypr, identity otherwise)."""
+    group = lie.get_group(values['group'])
+    if group.name == 'SO3' and values['initial_attitude_ypr_deg']:
+        return _initial_element('regulator', group, values)
+    return np.eye(group.matrix_dim)
+
+
+@dataclass(frozen=True, eq=False)
+class PlantConfig:
+    """True plant: model 'rigid_body' | 'kinematic', inertia J (3, 3), X(0), rate(0), noise."""
+
+    model: str
+    inertia: np.ndarray
+    initial_pose: np.ndarray
+    initial_rate: np.ndarray
+    substeps: int
+    direction_noise_std: float
+    rate_noise_std: float
+    noise_seed: int
+
+
+def build_plant(values: dict, regulator_mode: str) -> PlantConfig:
+    """PlantConfig from resolved 'plant' values; 'auto' follows the regulator's mode."""
+    group = lie.get_group(values['group'])
+    model = values['model']
+    if model == 'auto':
+        model = 'rigid_body' if regulator_mode == 'backstepping' else 'kinematic'
+    if model == 'rigid_body' and group.name != 'SO3':
+        raise ValueError(f'plant.model: rigid_body needs group SO3 (group is {group.name})')
+    rate = np.asarray(values['initial_rate'], dtype=float)
+    if model == 'rigid_body' and rate.shape != (3,):
+        raise ValueError(f'plant.initial_rate: expected 3 values, got {rate.size}')
+    return PlantConfig(model=model, inertia=_inertia('plant.inertia', values['inertia']),
+                       initial_pose=_initial_element('plant', group, values),
+                       initial_rate=rate if model == 'rigid_body' else np.zeros(0),
+                       substeps=values['integrator_substeps'],
+                       direction_noise_std=values['direction_noise_std'],
+                       rate_noise_std=values['rate_noise_std'],
+                       noise_seed=values['noise_seed'])
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A whole validated scenario file: raw resolved values plus the built dataclasses."""
+
+    name: str
+    values: dict[str, dict[str, Any]]
+    group: MatrixLieGroup
+    exosystem: Exosystem
+    exosystem_initial: np.ndarray
+    regulator: RegulatorConfig
+    regulator_initial_attitude: np.ndarray
+    plant: PlantConfig
+    control_period: float
+    duration: float
+    sim_mode: str
+    sim_dt: float
+    y_ring: np.ndarray = field(repr=False, default=None)
+
+
+def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a ros2 params file into {section: {name: value}} (sections without namespace)."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f'{path}: scenario file not found') from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f'{path}: not valid YAML: {exc}') from None
+    if not isinstance(data, dict):
+        raise ValueError(f'{path}: expected a mapping of node sections at the top level')
+    out: dict[str, dict[str, Any]] = {}
+    for key, body in data.items():
+        section = str(key) if key == SHARED else str(key).strip('/').split('/')[-1]
+        if section != SHARED and section not in SECTIONS:
+            raise ValueError(f'{path}: unknown section {key!r} (known: {SHARED}, '
+                             f'{", ".join(SECTIONS)})')
+        if not isinstance(body, dict) or set(body) != {'ros__parameters'} \
+                or not isinstance(body['ros__parameters'], dict):
+            raise ValueError(f'{path}: section {key!r} must contain exactly one mapping '
+                             f'"ros__parameters"')
+        out.setdefault(section, {}).update(body['ros__parameters'])
+    return out
+
+
+def section_values(raw: dict[str, dict[str, Any]], section: str) -> dict[str, Any]:
+    """Resolved values a node named `section` sees: '/**' merged under its own section."""
+    shared = raw.get(SHARED, {})
+    unknown_shared = set(shared) - {p.name for p in PARAMETERS[SHARED]} - {'use_sim_time'}
+    if unknown_shared:
+        raise ValueError(f'{SHARED}.{sorted(unknown_shared)[0]}: unknown shared parameter '
+                         f'(known: {", ".join(p.name for p in PARAMETERS[SHARED])})')
+    return resolve(section, {**shared, **raw.get(section, {})})
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load and validate a scenario file; ValueError naming the offending key otherwise."""
+    raw = load_params_file(path)
+    values = {s: section_values(raw, s) for s in SECTIONS}
+    exo, X_d0 = build_exosystem(values['exosystem'])
+    reg = build_regulator(values['regulator'])
+    plant = build_plant(values['plant'], reg.mode)
+    if plant.model == 'rigid_body' and reg.mode != 'backstepping':
+        raise ValueError('plant.model: rigid_body takes a torque; regulator.mode must be '
+                         f"backstepping (got {reg.mode!r})")
+    if plant.model == 'kinematic' and reg.mode == 'backstepping':
+        raise ValueError("plant.model: kinematic takes a velocity; regulator.mode "
+                         "'backstepping' outputs a torque")
+    sim = values['simulation']
+    period = values['regulator']['control_period']
+    return Scenario(
+        name=Path(path).stem, values=values, group=reg.group, exosystem=exo,
+        exosystem_initial=X_d0, regulator=reg,
+        regulator_initial_attitude=regulator_initial_attitude(values['regulator']),
+        plant=plant, control_period=period, duration=sim['duration'], sim_mode=sim['mode'],
+        sim_dt=sim['dt'] or period, y_ring=reg.measurements.y_ring)

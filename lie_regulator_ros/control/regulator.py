@@ -1,0 +1,177 @@
+"""Sampled-data regulator: the one step function shared by simulator, node and replay.
+
+At each control instant t_k the regulator receives the body measurements y_k and the
+measured body velocity (angular rate) and returns the command held until t_{k+1}:
+
+1. propagate its own estimate of the plant attitude X from the measured rates (a vehicle
+   knows its attitude only through its gyro): 'zoh' X_k = X_{k-1} exp(dt v_k) when the
+   reported rate is the one held over the last period (kinematic plants), 'coning'
+   X_k = X_{k-1} exp(dt (v_{k-1} + v_k)/2 + dt^2/12 v_{k-1} x v_k) for a rigid body;
+2. evaluate the law (Theorem 1, Proposition 2 or Proposition 3) at (X_k, y_k, v_k, delta_k);
+3. advance the internal model exactly under a zero-order hold of beta:
+   delta_{k+1} = Phi delta_k + Psi C^T Q vrp(beta_k), Phi = expm(S dt), Psi = int expm(S t).
+"""
+
+from dataclasses import dataclass, field, replace
+from typing import Optional
+
+import numpy as np
+
+from .. import lie
+from ..lie.base import MatrixLieGroup
+from . import so3 as so3_laws
+from .exosystem import Exosystem
+from .measurements import MeasurementModel
+from .theorem1 import Gains, theorem1_law
+
+MODES = ('backstepping', 'kinematic', 'general')
+ATTITUDE_PROPAGATION = ('zoh', 'coning')
+
+
+@dataclass(frozen=True, eq=False)
+class RegulatorConfig:
+    """What the regulator knows: its law, gains, internal model (S, C) and measurement model.
+
+    mode: 'backstepping' (Proposition 3, torque), 'kinematic' (Proposition 2, body rate) or
+    'general' (Theorem 1 on `group`, body velocity); law: 'corrected' | 'printed' (backstepping
+    only); inertia: (3, 3) the controller's J; attitude_propagation: 'zoh' | 'coning'.
+    """
+
+    mode: str
+    gains: Gains
+    internal_model: Exosystem
+    measurements: MeasurementModel
+    group: MatrixLieGroup = field(default_factory=lambda: lie.SO3)
+    law: str = 'corrected'
+    inertia: np.ndarray = field(default_factory=lambda: np.eye(3))
+    attitude_propagation: Optional[str] = None
+
+    def __post_init__(self) -> None:
+        """Validate the mode/law/group combination and dimensions."""
+        if self.mode not in MODES:
+            raise ValueError(f'mode: must be one of {MODES}, got {self.mode!r}')
+        if self.law not in so3_laws.LAWS:
+            raise ValueError(f'law: must be one of {so3_laws.LAWS}, got {self.law!r}')
+        if self.mode != 'general' and self.group.name != 'SO3':
+            raise ValueError(
+                f"mode: '{self.mode}' is an SO(3) law; group {self.group.name} needs "
+                f"mode 'general' (Theorem 1)")
+        if self.internal_model.velocity_dim != self.group.tangent_dim:
+            raise ValueError(
+                f'internal_model: C has {self.internal_model.velocity_dim} rows but '
+                f'{self.group.name} velocities have {self.group.tangent_dim} components')
+        if self.measurements.y_ring.shape[1] != self.group.matrix_dim:
+            raise ValueError(
+                f'reference_directions: {self.group.name} acts on vectors of length '
+                f'{self.group.matrix_dim}, got {self.measurements.y_ring.shape[1]}')
+        J = np.asarray(self.inertia, dtype=float)
+        if J.shape != (3, 3):
+            raise ValueError(f'inertia: expected a (3, 3) matrix, got shape {J.shape}')
+        object.__setattr__(self, 'inertia', J)
+        prop = self.attitude_propagation
+        if prop is None:
+            prop = 'coning' if self.mode == 'backstepping' else 'zoh'
+        if prop not in ATTITUDE_PROPAGATION:
+            raise ValueError(
+                f'attitude_propagation: must be one of {ATTITUDE_PROPAGATION}, got {prop!r}')
+        object.__setattr__(self, 'attitude_propagation', prop)
+
+    @property
+    def command_dim(self) -> int:
+        """Length of the command vector (torque, body rate or body velocity)."""
+        return 3 if self.mode != 'general' else self.group.tangent_dim
+
+
+@dataclass(frozen=True)
+class RegulatorState:
+    """Internal state of the sampled regulator.
+
+    delta: (m,) internal model state; attitude: (n, n) the regulator's estimate of X at the
+    last step; last_rate: (k,) measured velocity at the last step (None before the first);
+    steps: number of steps taken.
+    """
+
+    delta: np.ndarray
+    attitude: np.ndarray
+    last_rate: Optional[np.ndarray] = None
+    steps: int = 0
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """Monitoring values of one step: cost (1/2) sum w|e|^2, |Omega~| (None if kinematic),
+    the virtual command Omega^c (backstepping) and delta' at the sample."""
+
+    cost: float
+    rate_error: Optional[np.ndarray]
+    omega_c: Optional[np.ndarray]
+    delta_dot: np.ndarray
+
+
+def _coning_increment(v0: np.ndarray, v1: np.ndarray, dt: float) -> np.ndarray:
+    """Two-sample rotation vector for a rate varying linearly from v0 to v1 (4th-order Magnus)."""
+    return 0.5 * dt * (v0 + v1) + (dt * dt / 12.0) * np.cross(v0, v1)
+
+
+@dataclass(frozen=True, eq=False)
+class SampledRegulator:
+    """The regulator as a pure step function over RegulatorState (see module docstring)."""
+
+    config: RegulatorConfig
+
+    def initial_state(self, attitude: Optional[np.ndarray] = None,
+                      delta: Optional[np.ndarray] = None) -> RegulatorState:
+        """Fresh state: delta = 0 (or given) and the attitude estimate X(0) (identity)."""
+        n = self.config.group.matrix_dim
+        m = self.config.internal_model.state_dim
+        X0 = np.eye(n) if attitude is None else np.array(attitude, dtype=float)
+        d0 = np.zeros(m) if delta is None else np.array(delta, dtype=float)
+        if d0.shape != (m,):
+            raise ValueError(f'delta: expected shape ({m},), got {d0.shape}')
+        return RegulatorState(delta=d0, attitude=X0)
+
+    def propagate_attitude(self, state: RegulatorState, rate: np.ndarray,
+                           dt: float) -> np.ndarray:
+        """Attitude estimate at this step from the previous one and the measured rates."""
+        if state.last_rate is None:
+            return state.attitude
+        group = self.config.group
+        if self.config.attitude_propagation == 'coning' and group.tangent_dim == 3:
+            inc = _coning_increment(state.last_rate, rate, dt)
+        else:
+            inc = dt * rate
+        return state.attitude @ group.exp(inc)
+
+    def step(self, state: RegulatorState, y: np.ndarray, rate: np.ndarray, dt: float,
+             attitude: Optional[np.ndarray] = None
+             ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
+        """One control step.
+
+        y: (nu, n) body measurements; rate: (k,) measured body velocity; dt: control period
+        (s) until the next step; attitude: optional externally measured X (n, n) that
+        replaces the gyro-propagated estimate.  Returns (command (k,), next state, info).
+        """
+        cfg = self.config
+        X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude
+        exo = cfg.internal_model
+        if cfg.mode == 'backstepping':
+            out = so3_laws.backstepping_law(X, rate, y, state.delta, cfg.inertia, cfg.gains,
+                                            exo, cfg.measurements, law=cfg.law)
+            command, delta_dot = out.torque, out.delta_dot
+            rate_error, omega_c = out.rate_error, out.omega_c
+        elif cfg.mode == 'kinematic':
+            command, delta_dot = so3_laws.kinematic_law(X, y, state.delta, cfg.gains, exo,
+                                                        cfg.measurements)
+            rate_error = omega_c = None
+        else:
+            command, delta_dot = theorem1_law(cfg.group, X, y, state.delta, cfg.gains, exo,
+                                              cfg.measurements)
+            rate_error = omega_c = None
+        # delta' = S delta + b with b held over the period: exact ZOH discretisation.
+        b = delta_dot - exo.S @ state.delta
+        delta_next = exo.transition(dt) @ state.delta + exo.zoh_input_matrix(dt) @ b
+        e = cfg.measurements.y_ref - y
+        cost = 0.5 * float(np.einsum('i,ia,ia->', cfg.measurements.weights, e, e))
+        next_state = replace(state, delta=delta_next, attitude=X,
+                             last_rate=np.array(rate, dtype=float), steps=state.steps + 1)
+        return command, next_state, StepInfo(cost, rate_error, omega_c, delta_dot)

@@ -1,0 +1,1 @@
+"""Tests of lie_regulator_ros.control."""
