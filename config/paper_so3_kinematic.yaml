@@ -7,6 +7,7 @@
     harmonic_frequencies: [1.0, 5.0, 7.0]
     include_constant: false
     control_period: 0.01
+    vehicle_initial_attitude_ypr_deg: [0.0, 0.0, 0.0]
 exosystem:
   ros__parameters:
     harmonic_amplitudes: [1.0, 0.0, 0.0,  0.0, 2.0, 0.0,  0.0, 0.0, 3.0]
@@ -21,7 +22,6 @@ regulator:
 plant:
   ros__parameters:
     model: kinematic
-    initial_attitude_ypr_deg: [0.0, 0.0, 0.0]
 simulation:
   ros__parameters:
     duration: 400.0

@@ -8,6 +8,7 @@
     harmonic_frequencies: [1.0, 5.0, 7.0]                   # rad/s, Omega_d = (cos t, 2 cos 5t, 3 cos 7t)
     include_constant: false
     control_period: 0.01                                   # s
+    vehicle_initial_attitude_ypr_deg: [0.0, 0.0, 0.0]     # R(0) = I
 exosystem:
   ros__parameters:
     harmonic_amplitudes: [1.0, 0.0, 0.0,  0.0, 2.0, 0.0,  0.0, 0.0, 3.0]   # rad/s per frequency
@@ -27,7 +28,6 @@ plant:
   ros__parameters:
     model: rigid_body
     inertia: [2.2, 1.3, 1.1]  # kg m^2, true J (unknown to the controller)
-    initial_attitude_ypr_deg: [0.0, 0.0, 0.0]
     initial_rate: [0.0, 0.0, 0.0]
     integrator_substeps: 1
 simulation:

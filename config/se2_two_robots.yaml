@@ -9,6 +9,7 @@
     harmonic_frequencies: [0.5]
     include_constant: true
     control_period: 0.01
+    vehicle_initial_pose: [1.0, 0.0, 0.0,  0.0, 1.0, 0.0,  0.0, 0.0, 1.0]   # at the origin
 exosystem:
   ros__parameters:
     harmonic_amplitudes: [0.2, 0.0, 0.3]          # vx, vy (m/s), w (rad/s) at 0.5 rad/s
@@ -25,7 +26,6 @@ regulator:
 plant:
   ros__parameters:
     model: kinematic
-    initial_pose: [1.0, 0.0, 0.0,  0.0, 1.0, 0.0,  0.0, 0.0, 1.0]
 simulation:
   ros__parameters:
     duration: 120.0

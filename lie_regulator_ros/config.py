@@ -1,4 +1,5 @@
-"""Scenario configuration: one parameter table shared by the simulator and the ROS nodes.
+"""
+Scenario configuration: one parameter table shared by the simulator and the ROS nodes.
 
 A scenario file is a ros2 params file (``--ros-args --params-file FILE``) with a section per
 node (``exosystem``, ``regulator``, ``plant``), the wildcard section ``/**`` for parameters
@@ -44,7 +45,7 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
 
     def range_text(self) -> str:
-        """Allowed values as text, for error messages and descriptors."""
+        """Describe the allowed values, for error messages and descriptors."""
         if self.choices:
             return 'one of ' + ', '.join(self.choices)
         if self.kind == 'bool':
@@ -77,6 +78,11 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         _p('include_constant', 'bool', False,
            'exosystem velocity has a constant term (modelled by the internal model)'),
         _p('control_period', 'double', 0.01, 'control period dt (s)', low=1e-5, high=1.0),
+        _p('vehicle_initial_attitude_ypr_deg', 'double_array', [],
+           'SO(3) initial attitude R(0) of the vehicle (deg, Z-Y-X), known to plant and '
+           'regulator; empty = use vehicle_initial_pose'),
+        _p('vehicle_initial_pose', 'double_array', [],
+           'initial X(0) of the vehicle as an n x n row-major matrix; empty = identity'),
     ),
     'exosystem': (
         _p('harmonic_amplitudes', 'double_array', [1.0, 0.0, 0.0, 0.0, 2.0, 0.0,
@@ -112,8 +118,6 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
            'positive weight per reference direction; empty = all 1', low=0.0, low_open=True),
         _p('reference_element', 'double_array', [],
            'X_r as an n x n row-major matrix; empty = identity'),
-        _p('initial_attitude_ypr_deg', 'double_array', [],
-           "regulator's initial attitude estimate (deg, Z-Y-X), SO(3); empty = identity"),
         _p('feedforward', 'bool', False,
            'baseline: subscribe to the inertial reference velocity and use it instead of '
            'the internal model'),
@@ -125,10 +129,6 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
            choices=('auto', 'rigid_body', 'kinematic')),
         _p('inertia', 'double_array', [2.0, 1.5, 1.0],
            'true inertia J (kg m^2): 3 diagonal entries or 9 row-major'),
-        _p('initial_attitude_ypr_deg', 'double_array', [],
-           'initial attitude R(0) (deg, Z-Y-X), SO(3); empty = use initial_pose'),
-        _p('initial_pose', 'double_array', [],
-           'initial X(0) as an n x n row-major matrix (general groups); empty = identity'),
         _p('initial_rate', 'double_array', [0.0, 0.0, 0.0], 'initial body rate (rad/s)'),
         _p('integrator_substeps', 'integer', 1,
            'RKMK4 substeps per control period', low=1, high=10000),
@@ -251,21 +251,29 @@ def ypr_to_matrix(ypr_deg: Sequence[float]) -> np.ndarray:
     return Rotation.from_euler('ZYX', ypr_deg, degrees=True).as_matrix()
 
 
-def _initial_element(section: str, group: MatrixLieGroup, values: dict) -> np.ndarray:
-    ypr = values.get('initial_attitude_ypr_deg', [])
+def _initial_element(section: str, group: MatrixLieGroup, values: dict,
+                     prefix: str = '') -> np.ndarray:
+    ypr_key, pose_key = f'{prefix}initial_attitude_ypr_deg', f'{prefix}initial_pose'
+    ypr = values.get(ypr_key, [])
     if ypr:
         if group.name != 'SO3':
-            raise ValueError(f'{section}.initial_attitude_ypr_deg: only for group SO3 '
-                             f'(group is {group.name}); use {section}.initial_pose')
+            raise ValueError(f'{section}.{ypr_key}: only for group SO3 '
+                             f'(group is {group.name}); use {section}.{pose_key}')
         if len(ypr) != 3:
-            raise ValueError(f'{section}.initial_attitude_ypr_deg: expected 3 values '
+            raise ValueError(f'{section}.{ypr_key}: expected 3 values '
                              f'(yaw, pitch, roll in degrees), got {len(ypr)}')
         return ypr_to_matrix(ypr)
-    X = _matrix(f'{section}.initial_pose', values.get('initial_pose', []), group.matrix_dim)
+    X = _matrix(f'{section}.{pose_key}', values.get(pose_key, []), group.matrix_dim)
     if X is None:
         return np.eye(group.matrix_dim)
-    group.check_element(X, name=f'{section}.initial_pose')
+    group.check_element(X, name=f'{section}.{pose_key}')
     return X
+
+
+def vehicle_initial_pose(values: dict) -> np.ndarray:
+    """Vehicle's X(0) from the shared vehicle_initial_* parameters (identity if empty)."""
+    group = lie.get_group(values['group'])
+    return _initial_element('/**', group, values, prefix='vehicle_')
 
 
 def _directions(values: dict, group: MatrixLieGroup) -> np.ndarray:
@@ -278,7 +286,7 @@ def _directions(values: dict, group: MatrixLieGroup) -> np.ndarray:
 
 
 def build_exosystem(values: dict) -> tuple[Exosystem, np.ndarray]:
-    """True exosystem (S, C, w0) and X_d(0) from resolved 'exosystem' values."""
+    """Build the true exosystem (S, C, w0) and X_d(0) from resolved 'exosystem' values."""
     group = lie.get_group(values['group'])
     k = group.tangent_dim
     freqs = values['harmonic_frequencies']
@@ -307,7 +315,7 @@ def build_exosystem(values: dict) -> tuple[Exosystem, np.ndarray]:
 
 
 def build_regulator(values: dict) -> RegulatorConfig:
-    """RegulatorConfig from resolved 'regulator' values (what the regulator knows)."""
+    """Build the RegulatorConfig from resolved 'regulator' values (what it knows)."""
     group = lie.get_group(values['group'])
     k = group.tangent_dim
     y_ring = _directions(values, group)
@@ -340,17 +348,14 @@ def build_regulator(values: dict) -> RegulatorConfig:
         inertia=_inertia('regulator.inertia', values['inertia']))
 
 
-def regulator_initial_attitude(values: dict) -> np.ndarray:
-    """Regulator's initial attitude estimate (SO(3) from ypr, identity otherwise)."""
-    group = lie.get_group(values['group'])
-    if group.name == 'SO3' and values['initial_attitude_ypr_deg']:
-        return _initial_element('regulator', group, values)
-    return np.eye(group.matrix_dim)
-
-
 @dataclass(frozen=True, eq=False)
 class PlantConfig:
-    """True plant: model 'rigid_body' | 'kinematic', inertia J (3, 3), X(0), rate(0), noise."""
+    """
+    True plant: model 'rigid_body' | 'kinematic', inertia J (3, 3), X(0), rate(0), noise.
+
+    initial_pose is the vehicle's X(0) (shared with the regulator, which is assumed to know
+    its initial attitude and then propagates it from the measured rates).
+    """
 
     model: str
     inertia: np.ndarray
@@ -363,7 +368,7 @@ class PlantConfig:
 
 
 def build_plant(values: dict, regulator_mode: str) -> PlantConfig:
-    """PlantConfig from resolved 'plant' values; 'auto' follows the regulator's mode."""
+    """Build the PlantConfig from resolved 'plant' values ('auto' follows the regulator)."""
     group = lie.get_group(values['group'])
     model = values['model']
     if model == 'auto':
@@ -374,7 +379,7 @@ def build_plant(values: dict, regulator_mode: str) -> PlantConfig:
     if model == 'rigid_body' and rate.shape != (3,):
         raise ValueError(f'plant.initial_rate: expected 3 values, got {rate.size}')
     return PlantConfig(model=model, inertia=_inertia('plant.inertia', values['inertia']),
-                       initial_pose=_initial_element('plant', group, values),
+                       initial_pose=vehicle_initial_pose(values),
                        initial_rate=rate if model == 'rigid_body' else np.zeros(0),
                        substeps=values['integrator_substeps'],
                        direction_noise_std=values['direction_noise_std'],
@@ -392,7 +397,6 @@ class Scenario:
     exosystem: Exosystem
     exosystem_initial: np.ndarray
     regulator: RegulatorConfig
-    regulator_initial_attitude: np.ndarray
     plant: PlantConfig
     control_period: float
     duration: float
@@ -427,7 +431,7 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
 
 
 def section_values(raw: dict[str, dict[str, Any]], section: str) -> dict[str, Any]:
-    """Resolved values a node named `section` sees: '/**' merged under its own section."""
+    """Resolve the values a node named `section` sees: '/**' merged under its section."""
     shared = raw.get(SHARED, {})
     unknown_shared = set(shared) - {p.name for p in PARAMETERS[SHARED]} - {'use_sim_time'}
     if unknown_shared:
@@ -454,6 +458,5 @@ def load_scenario(path: str | Path) -> Scenario:
     return Scenario(
         name=Path(path).stem, values=values, group=reg.group, exosystem=exo,
         exosystem_initial=X_d0, regulator=reg,
-        regulator_initial_attitude=regulator_initial_attitude(values['regulator']),
         plant=plant, control_period=period, duration=sim['duration'], sim_mode=sim['mode'],
         sim_dt=sim['dt'] or period, y_ring=reg.measurements.y_ring)

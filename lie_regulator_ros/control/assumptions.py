@@ -1,4 +1,5 @@
-"""Assumption checks of the paper: Assumption 1 (any group) and Assumption 3 (SO(3)).
+"""
+Assumption checks of the paper: Assumption 1 (any group) and Assumption 3 (SO(3)).
 
 Assumption 1 (cost locally positive definite) is necessary for the regulator to work at all,
 so its violation is an error.  Assumption 3 (three distinct eigenvalues of Y) is what makes
@@ -27,7 +28,8 @@ class AssumptionReport:
 
 
 def cost_hessian(group: MatrixLieGroup, meas: MeasurementModel) -> np.ndarray:
-    """Hessian at E_r = I of the cost (ll) in exponential coordinates, (k, k).
+    """
+    Hessian at E_r = I of the cost (ll) in exponential coordinates, (k, k).
 
     l(exp(xi)) = (1/2) sum_i w_i |hat(xi) y_i^r|^2 + O(|xi|^3), so H = sum_i w_i G_i^T G_i
     with G_i[:, a] = hat(e_a) y_i^r.
@@ -83,7 +85,8 @@ def check_assumption3(meas: MeasurementModel, k_p: float,
 
 
 def so3_equilibria(meas: MeasurementModel, k_p: float) -> np.ndarray:
-    """The four equilibria R_ej* of Proposition 2 (proof, step 1), (4, 3, 3).
+    """
+    Return the four equilibria R_ej* of Proposition 2 (proof, step 1), (4, 3, 3).
 
     R_e1* = I and R_ej* = 2 u_j u_j^T - I (rotation by pi about the eigenvector u_j of Y)
     written as in the paper: u1 u1^T - u2 u2^T - u3 u3^T etc.

@@ -1,4 +1,5 @@
-"""Exosystem of the paper, eq. (ExoSystem): X_d' = mrp(C w) X_d, w' = S w.
+"""
+Exosystem of the paper, eq. (ExoSystem): X_d' = mrp(C w) X_d, w' = S w.
 
 The builder :func:`harmonic_exosystem` produces an internal model whose S and C depend only
 on the frequencies (what the regulator is assumed to know), while the amplitudes and phases
@@ -16,7 +17,8 @@ import scipy.linalg
 
 @dataclass(frozen=True)
 class Harmonic:
-    """One harmonic of the reference velocity: amplitude * cos(frequency t + phase).
+    """
+    One harmonic of the reference velocity: amplitude * cos(frequency t + phase).
 
     frequency: rad/s (>= 0); amplitude: (k,) per velocity axis; phase: rad, scalar or (k,).
     """
@@ -28,7 +30,8 @@ class Harmonic:
 
 @dataclass(frozen=True, eq=False)
 class Exosystem:
-    """Linear exosystem w' = S w with velocity vrp(U_d) = C w (eq. ExoSystem).
+    """
+    Linear exosystem w' = S w with velocity vrp(U_d) = C w (eq. ExoSystem).
 
     S: (m, m) skew-symmetric; C: (k, m); w0: (m,) initial state w(0).
     """
@@ -109,7 +112,8 @@ class Exosystem:
 def harmonic_exosystem(harmonics: Sequence[Harmonic], velocity_dim: int,
                        constant: Optional[Sequence[float]] = None,
                        include_constant: Optional[bool] = None) -> Exosystem:
-    """Build S, C, w(0) of eq. (ExoSystem) from a list of harmonics plus a constant term.
+    """
+    Build S, C, w(0) of eq. (ExoSystem) from a list of harmonics plus a constant term.
 
     Returns an Exosystem with m = 2 k n_harmonics (+ k with a constant term).  S and C depend
     only on the frequencies (and on whether a constant term is modelled); amplitudes, phases
@@ -163,7 +167,7 @@ def harmonic_exosystem(harmonics: Sequence[Harmonic], velocity_dim: int,
 
 
 def constant_velocity_model(velocity_dim: int) -> Exosystem:
-    """Internal model of the ACC15 PI regulator: S = 0, C = I (constant velocity)."""
+    """Build the internal model of the ACC15 PI regulator: S = 0, C = I (constant velocity)."""
     k = int(velocity_dim)
     return Exosystem(S=np.zeros((k, k)), C=np.eye(k), w0=np.zeros(k))
 

@@ -1,4 +1,5 @@
-"""Invariant measurements of the paper (Section 2.2).
+"""
+Invariant measurements of the paper (Section 2.2).
 
 y_i = X^-1 X_d y°_i (body measurement), y_i^r = X_r y°_i (reference), e_i = y_i^r - y_i.
 """
@@ -11,7 +12,8 @@ import numpy as np
 
 @dataclass(frozen=True, eq=False)
 class MeasurementModel:
-    """Reference directions y°_i, reference element X_r and positive weights.
+    """
+    Reference directions y°_i, reference element X_r and positive weights.
 
     y_ring: (nu, n) known constant vectors y°_i; X_r: (n, n) constant group element
     (identity by default); weights: (nu,) positive weights of the cost (LyapCandidate)
@@ -51,12 +53,13 @@ class MeasurementModel:
 
     @property
     def count(self) -> int:
-        """Number nu of reference directions."""
+        """Return the number nu of reference directions."""
         return self.y_ring.shape[0]
 
 
 def body_measurements(X: np.ndarray, X_d: np.ndarray, y_ring: np.ndarray) -> np.ndarray:
-    """Measured outputs y_i = X^-1 X_d y°_i.
+    """
+    Measured outputs y_i = X^-1 X_d y°_i.
 
     X, X_d: (..., n, n); y_ring: (nu, n) -> y: (..., nu, n).
     """

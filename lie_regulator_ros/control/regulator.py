@@ -1,4 +1,5 @@
-"""Sampled-data regulator: the one step function shared by simulator, node and replay.
+"""
+Sampled-data regulator: the one step function shared by simulator, node and replay.
 
 At each control instant t_k the regulator receives the body measurements y_k and the
 measured body velocity (angular rate) and returns the command held until t_{k+1}:
@@ -30,7 +31,8 @@ ATTITUDE_PROPAGATION = ('zoh', 'coning')
 
 @dataclass(frozen=True, eq=False)
 class RegulatorConfig:
-    """What the regulator knows: its law, gains, internal model (S, C) and measurement model.
+    """
+    What the regulator knows: its law, gains, internal model (S, C) and measurement model.
 
     mode: 'backstepping' (Proposition 3, torque), 'kinematic' (Proposition 2, body rate) or
     'general' (Theorem 1 on `group`, body velocity); law: 'corrected' | 'printed' (backstepping
@@ -84,7 +86,8 @@ class RegulatorConfig:
 
 @dataclass(frozen=True)
 class RegulatorState:
-    """Internal state of the sampled regulator.
+    """
+    Internal state of the sampled regulator.
 
     delta: (m,) internal model state; attitude: (n, n) the regulator's estimate of X at the
     last step; last_rate: (k,) measured velocity at the last step (None before the first);
@@ -99,8 +102,12 @@ class RegulatorState:
 
 @dataclass(frozen=True)
 class StepInfo:
-    """Monitoring values of one step: cost (1/2) sum w|e|^2, |Omega~| (None if kinematic),
-    the virtual command Omega^c (backstepping) and delta' at the sample."""
+    """
+    Monitoring values of one step.
+
+    cost (1/2) sum w|e|^2, rate error Omega~ and virtual command Omega^c (backstepping
+    only, else None), and delta' at the sample.
+    """
 
     cost: float
     rate_error: Optional[np.ndarray]
@@ -145,7 +152,8 @@ class SampledRegulator:
     def step(self, state: RegulatorState, y: np.ndarray, rate: np.ndarray, dt: float,
              attitude: Optional[np.ndarray] = None
              ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
-        """One control step.
+        """
+        One control step.
 
         y: (nu, n) body measurements; rate: (k,) measured body velocity; dt: control period
         (s) until the next step; attitude: optional externally measured X (n, n) that

@@ -1,4 +1,5 @@
-"""SO(3) laws: Proposition 2 (Omega as input) and Proposition 3 (backstepping torque).
+"""
+SO(3) laws: Proposition 2 (Omega as input) and Proposition 3 (backstepping torque).
 
 Notation: R body attitude, Omega body rate, y_i body measurements, y_i^r references,
 e_i = y_i^r - y_i, sigma = sum_i w_i (e_i x y_i^r), alpha = (k_p / 2) sigma,
@@ -49,14 +50,15 @@ def _rot(R: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def error_torque(y: np.ndarray, meas: MeasurementModel) -> np.ndarray:
-    """sigma = sum_i w_i e_i x y_i^r, e_i = y_i^r - y_i; y (..., nu, 3) -> (..., 3)."""
+    """Return sigma = sum_i w_i e_i x y_i^r, e_i = y_i^r - y_i; y (..., nu, 3) -> (..., 3)."""
     e = meas.y_ref - y
     return np.einsum('i,...ia->...a', meas.weights, _cross(e, meas.y_ref))
 
 
 def kinematic_law(R: np.ndarray, y: np.ndarray, delta: np.ndarray, gains: Gains,
                   exo: Exosystem, meas: MeasurementModel) -> tuple[np.ndarray, np.ndarray]:
-    """Proposition 2, eqs. (Omega_CoSO3), (Delta_CoSO3), (delta_CoSO3), (beta_CoSO3).
+    """
+    Proposition 2, eqs. (Omega_CoSO3), (Delta_CoSO3), (delta_CoSO3), (beta_CoSO3).
 
     R: (..., 3, 3); y: (..., nu, 3); delta: (..., m).
     Returns (Omega^c (..., 3) body-rate command, delta' (..., m)).
@@ -70,7 +72,8 @@ def kinematic_law(R: np.ndarray, y: np.ndarray, delta: np.ndarray, gains: Gains,
 
 @dataclass(frozen=True)
 class BacksteppingOutput:
-    """Everything Proposition 3 computes at one instant (all batched over leading axes).
+    """
+    Everything Proposition 3 computes at one instant (all batched over leading axes).
 
     torque: (..., 3) Gamma; delta_dot: (..., m); omega_c: (..., 3) virtual rate Omega^c;
     rate_error: (..., 3) Omega~ = Omega - Omega^c; sigma: (..., 3) sum_i w_i e_i x y_i^r.
@@ -86,7 +89,8 @@ class BacksteppingOutput:
 def backstepping_law(R: np.ndarray, omega: np.ndarray, y: np.ndarray, delta: np.ndarray,
                      J: np.ndarray, gains: Gains, exo: Exosystem, meas: MeasurementModel,
                      law: str = 'corrected') -> BacksteppingOutput:
-    """Proposition 3, eqs. (SO3-BS-Gamma), (SO3-BS-Beta) with (Delta_TH), (delta_TH).
+    """
+    Proposition 3, eqs. (SO3-BS-Gamma), (SO3-BS-Beta) with (Delta_TH), (delta_TH).
 
     R: (..., 3, 3); omega: (..., 3); y: (..., nu, 3); delta: (..., m); J: (3, 3) symmetric,
     the controller's inertia; law: 'corrected' (default, Lyapunov-consistent) or 'printed'
@@ -101,7 +105,8 @@ def backstepping_law(R: np.ndarray, omega: np.ndarray, y: np.ndarray, delta: np.
 def backstepping_terms(R: np.ndarray, omega: np.ndarray, y: np.ndarray, delta: np.ndarray,
                        J: np.ndarray, gains: Gains, exo: Exosystem, meas: MeasurementModel,
                        c_sigma: float, c_gamma: float, c_beta: float) -> BacksteppingOutput:
-    """Proposition 3 with explicit coefficients (see LAW_COEFFICIENTS).
+    """
+    Proposition 3 with explicit coefficients (see LAW_COEFFICIENTS).
 
     Gamma = Omega x J Omega - J (Omega x R^T Delta) + J R^T Delta' + c_sigma sigma
             + c_gamma k_p J M (Omega~ + alpha) - k_D Omega~,

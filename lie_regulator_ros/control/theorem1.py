@@ -1,4 +1,5 @@
-"""General output regulator of Theorem 1 for any matrix Lie group.
+"""
+General output regulator of Theorem 1 for any matrix Lie group.
 
 U = Ad_{X^-1} Delta - k_p sum_i P(e_i (y_i^r - e_i)^T)          (U_TH)
 Delta = mrp(C delta)                                              (Delta_TH)
@@ -20,7 +21,8 @@ from .measurements import MeasurementModel
 
 @dataclass(frozen=True)
 class Gains:
-    """Positive gains of the regulator: k_p (proportional), k_i (internal model), k_d.
+    """
+    Positive gains of the regulator: k_p (proportional), k_i (internal model), k_d.
 
     k_i = 0 disables the internal-model update (proportional feedback only); k_d is used
     by the SO(3) backstepping law only.
@@ -40,7 +42,7 @@ class Gains:
 
 
 def weighted_error_outer(y: np.ndarray, meas: MeasurementModel) -> np.ndarray:
-    """A = sum_i w_i e_i y_i^T with e_i = y_i^r - y_i; y: (..., nu, n) -> (..., n, n)."""
+    """Return A = sum_i w_i e_i y_i^T, e_i = y_i^r - y_i; y: (..., nu, n) -> (..., n, n)."""
     e = meas.y_ref - y
     return np.einsum('i,...ia,...ib->...ab', meas.weights, e, y)
 
@@ -48,7 +50,8 @@ def weighted_error_outer(y: np.ndarray, meas: MeasurementModel) -> np.ndarray:
 def theorem1_law(group: MatrixLieGroup, X: np.ndarray, y: np.ndarray, delta: np.ndarray,
                  gains: Gains, exo: Exosystem, meas: MeasurementModel
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Theorem 1, eqs. (U_TH), (Delta_TH), (delta_TH), (beta_TH).
+    """
+    Theorem 1, eqs. (U_TH), (Delta_TH), (delta_TH), (beta_TH).
 
     X: (..., n, n) plant state; y: (..., nu, n) measurements y_i; delta: (..., m).
     Returns (vrp(U) (..., k) body velocity input, delta' (..., m)).
@@ -76,7 +79,8 @@ def theorem1_lyapunov(y: np.ndarray, w: np.ndarray, delta: np.ndarray, gains: Ga
 
 def theorem1_lyapunov_rate(group: MatrixLieGroup, y: np.ndarray, gains: Gains,
                            meas: MeasurementModel) -> np.ndarray:
-    """Predicted dL/dt = -k_p |P(sum_i w_i e_i y_i^T)|_F^2 along the Theorem 1 closed loop.
+    """
+    Predicted dL/dt = -k_p |P(sum_i w_i e_i y_i^T)|_F^2 along the Theorem 1 closed loop.
 
     The paper prints -k_p sum_i |P(...)|^2; the derivation gives the norm of the sum
     (docs/derivations.md).  y: (..., nu, n) -> (...).

@@ -1,4 +1,5 @@
-"""Finite-difference helpers: dL/dt along exact closed-loop curves (independent of the laws).
+"""
+Finite-difference helpers: dL/dt along exact closed-loop curves (independent of the laws).
 
 A curve through the state tangent to the closed-loop vector field is built from the plant,
 exosystem and internal-model equations alone (X(h) = X expm(h U), X_d(h) = expm(h U_d) X_d,
@@ -29,5 +30,5 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 
 def skew(v: np.ndarray) -> np.ndarray:
-    """The paper's Omega_x, written out independently of lie.so3.hat."""
+    """Return the paper's Omega_x, written out independently of lie.so3.hat."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])

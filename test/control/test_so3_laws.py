@@ -59,7 +59,8 @@ def test_corrected_backstepping_lyapunov_identity():
 
 
 def _near_equilibrium_states(rng, count=10, eps=1e-2):
-    """R_e = I (sigma = 0), a large internal-model error w - delta and a small rate error.
+    """
+    R_e = I (sigma = 0), a large internal-model error w - delta and a small rate error.
 
     There L_bs' = -k_D |Omega~|^2 for the corrected law, while the printed beta leaves a
     term linear in Omega~ and w - delta, which is positive for one of +-Omega~.

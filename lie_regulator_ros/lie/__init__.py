@@ -1,0 +1,59 @@
+"""
+Matrix Lie groups SO(3), SE(2), SE(3), SL(3): pure numpy, batched over leading axes.
+
+Notation of the paper (Section 2): ``hat`` = mrp, ``vee`` = vrp, ``adjoint`` = Ad,
+``project_to_algebra`` = P_g, ``duplication`` = D (vec(U) = D vrp(U), vec column-major),
+``q`` = Q_g = D^T D. Each group is a module (:mod:`.so3`, :mod:`.se2`, :mod:`.se3`,
+:mod:`.sl3`) with module-level functions, and a :class:`MatrixLieGroup` object
+(``SO3``, ``SE2``, ``SE3``, ``SL3``, or ``get_group('SO(3)')``) bundling them, so that
+the general regulator can take the group as a parameter.
+"""
+
+from typing import Dict, Union
+
+from . import base, se2, se3, sl3, so3
+from .base import MatrixLieGroup
+
+__all__ = [
+    'GROUPS',
+    'MatrixLieGroup',
+    'SE2',
+    'SE3',
+    'SL3',
+    'SO3',
+    'base',
+    'get_group',
+    'se2',
+    'se3',
+    'sl3',
+    'so3',
+]
+
+SO3: MatrixLieGroup = so3.GROUP
+SE2: MatrixLieGroup = se2.GROUP
+SE3: MatrixLieGroup = se3.GROUP
+SL3: MatrixLieGroup = sl3.GROUP
+
+#: Canonical name -> group.
+GROUPS: Dict[str, MatrixLieGroup] = {g.name: g for g in (SO3, SE2, SE3, SL3)}
+
+
+def get_group(name: Union[str, MatrixLieGroup]) -> MatrixLieGroup:
+    """
+    Return the group called ``name``: 'SO3', 'so3', 'SO(3)', 'se(2)', 'SL_3', ...
+
+    Case, parentheses, spaces, '_' and '-' are ignored; a MatrixLieGroup is returned as
+    is. Raises ValueError listing the allowed names for anything else.
+    """
+    if isinstance(name, MatrixLieGroup):
+        return name
+    if isinstance(name, str):
+        key = name.upper()
+        for ch in '() _-':
+            key = key.replace(ch, '')
+        group = GROUPS.get(key)
+        if group is not None:
+            return group
+    allowed = ', '.join(GROUPS)
+    raise ValueError(f'unknown Lie group {name!r}: expected one of {allowed} '
+                     f"(case-insensitive, parentheses optional, e.g. 'SO(3)' or 'so3')")

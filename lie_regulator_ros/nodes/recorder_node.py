@@ -1,0 +1,454 @@
+"""
+``recorder_node``: record ROS topics, raw, into a rosbag2-compatible MCAP bag.
+
+The node polls the ROS graph every ``poll_period`` seconds (``get_topic_names_and_types`` and
+``get_publishers_info_by_topic``), and subscribes with ``raw=True`` (serialised CDR bytes, no
+deserialisation) to every new topic that has a publisher and is selected:
+
+* ``topics: []`` (default): every topic except ``exclude_topics`` (default ``/rosout`` and
+  ``/parameter_events``) and hidden topics (a name token starting with ``_``);
+* a non-empty ``topics`` list: those topics, plus ``/clock`` and ``/diagnostics``.
+
+The subscription QoS adapts to the offers as rosbag2 does (``Rosbag2QoS::
+adapt_request_to_offers``): reliable only if every publisher is reliable (else best effort, so
+that sensor-data publishers are received too), transient local only if every publisher is;
+history ``keep_all`` (``history_depth: 0``, default) so that no message is dropped from a full
+queue. The offered profiles and the type hash (RIHS01) of the publishers are stored with the
+topic. Log time = the message's ``received_timestamp`` (or the node clock with
+``use_sim_time``), publish time = its ``source_timestamp``.
+
+Types without Python bindings cannot be subscribed to and are skipped with a warning; types
+without an installed ``.msg`` are recorded with an empty schema (as rosbag2 does).
+SIGINT/SIGTERM close the bag (summary, indexes, ``metadata.yaml``); after ``kill -9`` run
+``lie-regulator bag-recover BAG``.
+"""
+
+import argparse
+import datetime
+import re
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+from lie_regulator_ros.bag import qos as qos_mod
+from lie_regulator_ros.bag.metadata import BagMetadata
+from lie_regulator_ros.bag.msgdefs import get_message_definition
+from lie_regulator_ros.bag.rostypes import import_message_type
+from lie_regulator_ros.bag.rostypes import type_hash_string
+from lie_regulator_ros.bag.writer import BagWriter
+from lie_regulator_ros.bag.writer import COMPRESSIONS
+from lie_regulator_ros.bag.writer import MAX_CHUNK_SIZE
+from lie_regulator_ros.bag.writer import MIN_CHUNK_SIZE
+from rcl_interfaces.msg import FloatingPointRange
+from rcl_interfaces.msg import IntegerRange
+from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterType
+import rclpy
+from rclpy.context import Context
+from rclpy.exceptions import ParameterException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+
+NODE_NAME = 'recorder'
+ALWAYS_RECORDED = ('/clock', '/diagnostics')
+DEFAULT_EXCLUDE = ['/rosout', '/parameter_events']
+MAX_HISTORY_DEPTH = 100000
+_TOPIC_RE = re.compile(r'^/[A-Za-z0-9_~{}/]*$')
+
+
+class RecorderConfigError(ValueError):
+    """A recorder parameter has an invalid value (the message names it and the allowed ones)."""
+
+
+def default_bag_path(root: str = 'runs') -> str:
+    """Return ``<root>/<UTC timestamp>`` (``YYYYmmddTHHMMSSZ``), suffixed if it exists."""
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%dT%H%M%SZ')
+    path = Path(root) / stamp
+    index = 1
+    while path.exists():
+        path = Path(root) / f'{stamp}_{index}'
+        index += 1
+    return str(path)
+
+
+def _descriptor(description: str, ptype: int, **ranges: Any) -> ParameterDescriptor:
+    return ParameterDescriptor(description=description, type=ptype, read_only=True, **ranges)
+
+
+# name -> (default, descriptor); the single table used by declare, --help and the docs.
+PARAMETERS: Dict[str, Any] = {
+    'bag_path': ('', _descriptor(
+        "Output bag directory (created; must not hold a bag). '' = runs/<UTC timestamp>.",
+        ParameterType.PARAMETER_STRING)),
+    'topics': ([], _descriptor(
+        'Topics to record. [] = every published topic except exclude_topics and hidden '
+        'topics; otherwise these topics plus /clock and /diagnostics.',
+        ParameterType.PARAMETER_STRING_ARRAY)),
+    'exclude_topics': (list(DEFAULT_EXCLUDE), _descriptor(
+        'Topics never recorded when topics is [].', ParameterType.PARAMETER_STRING_ARRAY)),
+    'poll_period': (0.2, _descriptor(
+        'Seconds between two polls of the ROS graph for new topics, in [0.01, 60].',
+        ParameterType.PARAMETER_DOUBLE,
+        floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)])),
+    'chunk_size': (1024 * 1024, _descriptor(
+        f'Uncompressed MCAP chunk size in bytes, in [{MIN_CHUNK_SIZE}, {MAX_CHUNK_SIZE}].',
+        ParameterType.PARAMETER_INTEGER,
+        integer_range=[IntegerRange(from_value=MIN_CHUNK_SIZE, to_value=MAX_CHUNK_SIZE)])),
+    'compression': ('zstd', _descriptor(
+        'MCAP chunk compression: one of ' + ', '.join(sorted(COMPRESSIONS)) + '.',
+        ParameterType.PARAMETER_STRING,
+        additional_constraints='one of: ' + ', '.join(sorted(COMPRESSIONS)))),
+    'flush_period': (1.0, _descriptor(
+        'Seconds after which a partial chunk is written to disk (bounds the loss on kill -9), '
+        'in [0.05, 60].',
+        ParameterType.PARAMETER_DOUBLE,
+        floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)])),
+    'history_depth': (0, _descriptor(
+        f'Subscription history depth; 0 = keep_all (never drop). In [0, {MAX_HISTORY_DEPTH}].',
+        ParameterType.PARAMETER_INTEGER,
+        integer_range=[IntegerRange(from_value=0, to_value=MAX_HISTORY_DEPTH)])),
+}
+
+
+def _check_topic_list(name: str, value: Sequence[str]) -> List[str]:
+    topics = [str(t) for t in value]
+    for topic in topics:
+        if not _TOPIC_RE.match(topic) or '//' in topic:
+            raise RecorderConfigError(
+                f"parameter '{name}': {topic!r} is not an absolute topic name "
+                "(allowed: a list of names like '/lie_regulator/attitude')")
+    return topics
+
+
+def _topic_is_hidden(name: str) -> bool:
+    return any(token.startswith('_') for token in name.split('/') if token)
+
+
+class Recorder(Node):
+    """
+    The recorder node; also the in-process API (one executor with other nodes).
+
+    Example::
+
+        rec = Recorder(bag_path='runs/test', context=ctx)
+        executor.add_node(rec)
+        ...  # spin
+        meta = rec.close()       # finalises the bag; rec.destroy_node() also closes it
+
+    Keyword arguments override the parameters of the same name (see :data:`PARAMETERS`).
+    """
+
+    def __init__(self, *, bag_path: Optional[str] = None, topics: Optional[Sequence[str]] = None,
+                 exclude_topics: Optional[Sequence[str]] = None,
+                 poll_period: Optional[float] = None, chunk_size: Optional[int] = None,
+                 compression: Optional[str] = None, flush_period: Optional[float] = None,
+                 history_depth: Optional[int] = None, node_name: str = NODE_NAME,
+                 namespace: Optional[str] = None, context: Optional[Context] = None,
+                 parameter_overrides: Optional[List[Parameter]] = None,
+                 cli_args: Optional[List[str]] = None) -> None:
+        """
+        Declare and validate the parameters, open the bag and start polling the graph.
+
+        :raises RecorderConfigError: for an invalid parameter (the node is destroyed).
+        :raises FileExistsError: if ``bag_path`` already holds a bag.
+        """
+        given = {'bag_path': bag_path, 'topics': topics, 'exclude_topics': exclude_topics,
+                 'poll_period': poll_period, 'chunk_size': chunk_size,
+                 'compression': compression, 'flush_period': flush_period,
+                 'history_depth': history_depth}
+        overrides = list(parameter_overrides or [])
+        for name, value in given.items():
+            if value is not None:
+                if isinstance(value, (list, tuple)):
+                    value = Parameter(name, Parameter.Type.STRING_ARRAY, [str(v) for v in value])
+                else:
+                    value = Parameter(name, value=value)
+                overrides.append(value)
+        super().__init__(node_name, namespace=namespace, context=context,
+                         parameter_overrides=overrides, cli_args=cli_args)
+        self._lock = threading.Lock()
+        self._writer: Optional[BagWriter] = None
+        self._subs: Dict[str, Any] = {}
+        self._offers: Dict[str, List[Dict[str, Any]]] = {}
+        self._warned: set = set()
+        self._dropped = 0
+        try:
+            self._config = self._read_parameters()
+            cfg = self._config
+            self._writer = BagWriter(
+                cfg['bag_path'], chunk_size=cfg['chunk_size'], compression=cfg['compression'],
+                flush_period=cfg['flush_period'],
+                custom_data={'recorder': 'lie_regulator_ros.recorder_node'})
+        except BaseException:
+            super().destroy_node()
+            raise
+        self.get_logger().info(f"Recording to '{self._writer.path}'")
+        self._poll_timer = self.create_timer(cfg['poll_period'], self.poll_graph)
+        self._flush_timer = self.create_timer(cfg['flush_period'] / 2.0, self._maybe_flush)
+        self.poll_graph()
+
+    # -- parameters ----------------------------------------------------------------------
+    def _read_parameters(self) -> Dict[str, Any]:
+        values: Dict[str, Any] = {}
+        for name, (default, descriptor) in PARAMETERS.items():
+            try:
+                if descriptor.type == ParameterType.PARAMETER_STRING_ARRAY:
+                    param = self.declare_parameter(
+                        name, Parameter.Type.STRING_ARRAY, descriptor)
+                    value = param.value
+                    if value is None:
+                        value = list(default)
+                else:
+                    value = self.declare_parameter(name, default, descriptor).value
+            except ParameterException as err:
+                raise RecorderConfigError(
+                    f"parameter '{name}': {err} (allowed: {descriptor.description})") from None
+            except (TypeError, ValueError) as err:
+                raise RecorderConfigError(
+                    f"parameter '{name}': {err} (allowed: {descriptor.description})") from None
+            values[name] = value
+        return self._validate(values)
+
+    @staticmethod
+    def _validate(values: Dict[str, Any]) -> Dict[str, Any]:
+        out = dict(values)
+        out['bag_path'] = str(values['bag_path'] or default_bag_path())
+        if values['compression'] not in COMPRESSIONS:
+            raise RecorderConfigError(
+                f"parameter 'compression': {values['compression']!r} is not allowed "
+                f"(allowed: {', '.join(sorted(COMPRESSIONS))})")
+        checks = (('poll_period', 0.01, 60.0), ('flush_period', 0.05, 60.0),
+                  ('chunk_size', MIN_CHUNK_SIZE, MAX_CHUNK_SIZE),
+                  ('history_depth', 0, MAX_HISTORY_DEPTH))
+        for name, low, high in checks:
+            if not low <= values[name] <= high:
+                raise RecorderConfigError(
+                    f"parameter '{name}': {values[name]!r} out of range "
+                    f'(allowed: [{low}, {high}])')
+        out['topics'] = _check_topic_list('topics', values['topics'])
+        out['exclude_topics'] = _check_topic_list('exclude_topics', values['exclude_topics'])
+        return out
+
+    # -- discovery -----------------------------------------------------------------------
+    @property
+    def bag_path(self) -> Path:
+        """Return the bag directory."""
+        return self._writer.path
+
+    @property
+    def config(self) -> Dict[str, Any]:
+        """Return the validated parameter values."""
+        return dict(self._config)
+
+    @property
+    def subscribed_topics(self) -> List[str]:
+        """Return the topics subscribed to so far."""
+        return sorted(self._subs)
+
+    def wants(self, topic: str) -> bool:
+        """Return True if ``topic`` is selected by the ``topics``/``exclude_topics`` params."""
+        if self._config['topics']:
+            return topic in self._config['topics'] or topic in ALWAYS_RECORDED
+        return topic not in self._config['exclude_topics'] and not _topic_is_hidden(topic)
+
+    def _warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.get_logger().warning(text)
+
+    def poll_graph(self) -> None:
+        """Subscribe to every selected topic that appeared since the last poll; never raises."""
+        if self._writer is None or self._writer.closed:
+            return
+        try:
+            names_and_types = self.get_topic_names_and_types()
+        except Exception as err:  # noqa: B902 - the graph may be gone during shutdown
+            self._warn_once('graph', f'cannot query the ROS graph: {err}')
+            return
+        for name, types in names_and_types:
+            if not self.wants(name):
+                continue
+            if name in self._subs:
+                self._check_new_offers(name)
+                continue
+            if len(types) != 1:
+                self._warn_once(f'types:{name}', f"Topic '{name}' has more than one type "
+                                f'({types}); only topics with one type are recorded')
+                continue
+            try:
+                self._subscribe(name, types[0])
+            except Exception as err:  # noqa: B902 - one bad topic must not stop the recorder
+                self._warn_once(f'sub:{name}', f"cannot record topic '{name}': {err}")
+
+    def _subscribe(self, name: str, type_name: str) -> None:
+        endpoints = self.get_publishers_info_by_topic(name)
+        if not endpoints:
+            return  # unpublished topics are not recorded (rosbag2's default)
+        msg_cls = import_message_type(type_name)
+        if msg_cls is None:
+            self._warn_once(f'type:{type_name}', f"Topic '{name}' has unknown type "
+                            f"'{type_name}' (no Python bindings installed); not recorded")
+            return
+        offers = qos_mod.profiles_from_endpoints(endpoints)
+        hashes = {type_hash_string(e.topic_type_hash) for e in endpoints} - {''}
+        if len(hashes) > 1:
+            self._warn_once(f'hash:{name}', f"type description hashes for topic '{name}' "
+                            f'conflict: {sorted(hashes)}; storing none')
+        type_hash = hashes.pop() if len(hashes) == 1 else ''
+        for policy in qos_mod.mixed_offers(offers):
+            self._warn_once(f'mixed:{name}:{policy}', f"publishers on '{name}' offer mixed "
+                            f'{policy}; subscribing with the least strict one')
+        definition = get_message_definition(type_name)
+        if not definition.text:
+            self._warn_once(f'def:{type_name}', 'no message definition found for '
+                            f"'{type_name}'; recording '{name}' with an empty schema")
+        self._writer.add_topic(name, type_name, offers, type_hash, definition=definition)
+        request = qos_mod.adapt_request_to_offers(
+            offers, depth=self._config['history_depth'] or None)
+        subscription = self.create_subscription(
+            msg_cls, name, self._make_callback(name), qos_mod.profile_to_rclpy(request),
+            raw=True)
+        self._subs[name] = subscription
+        self._offers[name] = offers
+        self.get_logger().info(f"Subscribed to topic '{name}'")
+
+    def _check_new_offers(self, name: str) -> None:
+        sub = self._subs[name]
+        if sub.qos_profile.reliability != rclpy.qos.ReliabilityPolicy.RELIABLE:
+            return
+        for endpoint in self.get_publishers_info_by_topic(name):
+            if endpoint.qos_profile.reliability != rclpy.qos.ReliabilityPolicy.RELIABLE:
+                self._warn_once(f'newqos:{name}', f"a new best-effort publisher on '{name}' "
+                                'is incompatible with the reliable subscription; its '
+                                'messages are not recorded')
+
+    def _make_callback(self, topic: str):
+        writer = self._writer
+        use_clock = self.get_parameter('use_sim_time').value
+
+        def callback(data: bytes, info: Dict[str, Any]) -> None:
+            received = info.get('received_timestamp') or 0
+            if use_clock or received <= 0:
+                received = self.get_clock().now().nanoseconds
+            source = info.get('source_timestamp') or received
+            try:
+                writer.write(topic, data, received, source)
+            except ValueError:
+                self._dropped += 1  # a message taken after close(): nothing to write to
+
+        return callback
+
+    def _maybe_flush(self) -> None:
+        if self._writer is not None:
+            self._writer.maybe_flush()
+
+    # -- results -------------------------------------------------------------------------
+    def topic_counts(self) -> Dict[str, int]:
+        """Return messages recorded per topic so far."""
+        return self._writer.topic_counts() if self._writer else {}
+
+    @property
+    def message_count(self) -> int:
+        """Return the messages recorded so far."""
+        return self._writer.message_count if self._writer else 0
+
+    def flush(self) -> None:
+        """Write the current chunk to disk now (no fsync)."""
+        if self._writer is not None:
+            self._writer.flush()
+
+    def close(self) -> Optional[BagMetadata]:
+        """Stop recording and finalise the bag (summary, indexes, metadata.yaml); idempotent."""
+        with self._lock:
+            if self._writer is None:
+                return None
+            if not self._writer.closed:
+                for sub in list(self._subs.values()):
+                    self.destroy_subscription(sub)
+                self.destroy_timer(self._poll_timer)
+                self.destroy_timer(self._flush_timer)
+                meta = self._writer.close()
+                self.get_logger().info(
+                    f"Closed bag '{self._writer.path}': {meta.message_count} messages on "
+                    f'{len(meta.topics)} topics')
+                return meta
+            return self._writer.metadata()
+
+    def destroy_node(self) -> None:
+        """Close the bag, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    lines = ['ROS parameters (--ros-args -p name:=value):']
+    for name, (default, descriptor) in PARAMETERS.items():
+        lines.append(f'  {name} (default {default!r}): {descriptor.description}')
+    parser = argparse.ArgumentParser(
+        prog='recorder_node', formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='Record ROS topics (raw CDR) into a rosbag2-compatible MCAP bag. '
+                    'SIGINT/SIGTERM close the bag; after kill -9 run '
+                    '`lie-regulator bag-recover BAG`.',
+        epilog='\n'.join(lines))
+    parser.add_argument('-o', '--output', help='bag directory (parameter bag_path)')
+    parser.add_argument('--topics', nargs='+', metavar='TOPIC',
+                        help='topics to record (parameter topics)')
+    parser.add_argument('--compression', choices=sorted(COMPRESSIONS),
+                        help='chunk compression (parameter compression)')
+    return parser
+
+
+def main(args: Optional[Sequence[str]] = None) -> int:
+    """
+    Console-script entry point: record until SIGINT/SIGTERM, then close the bag.
+
+    :param args: command-line arguments without the program name (default ``sys.argv[1:]``);
+        ``--ros-args ...`` is passed to ROS, ``--help`` prints usage without starting ROS.
+    :returns: exit code: 0 after a clean close, 2 for an invalid parameter or bag path.
+    """
+    argv = list(sys.argv[1:] if args is None else args)
+    ros_start = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    options = _build_parser().parse_args(argv[:ros_start])
+    kwargs: Dict[str, Any] = {}
+    if options.output:
+        kwargs['bag_path'] = options.output
+    if options.topics:
+        kwargs['topics'] = options.topics
+    if options.compression:
+        kwargs['compression'] = options.compression
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        stop.set()
+
+    context = Context()
+    rclpy.init(args=['recorder_node'] + argv[ros_start:], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    recorder = None
+    try:
+        try:
+            recorder = Recorder(context=context, **kwargs)
+        except (RecorderConfigError, FileExistsError, OSError) as err:
+            print(f'recorder_node: error: {err}', file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        while not stop.is_set() and context.ok():
+            executor.spin_once(timeout_sec=0.1)
+        return 0
+    finally:
+        if recorder is not None:
+            recorder.destroy_node()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        rclpy.try_shutdown(context=context)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Simulation: structure-preserving integrators, plants, closed loops, scenarios, CLI."""

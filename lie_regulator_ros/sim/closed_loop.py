@@ -1,0 +1,264 @@
+"""
+Closed-loop simulation of a scenario: continuous or sampled-data, optionally batched.
+
+* ``continuous``: the law is evaluated inside the RKMK4 stages with the true attitude (the
+  paper's setting); batched over initial attitudes for Monte-Carlo campaigns.
+* ``sampled``: the regulator runs at the control period with a zero-order hold, on its own
+  gyro-propagated attitude, exactly as the ROS regulator node does (same step functions:
+  :class:`~lie_regulator_ros.control.regulator.SampledRegulator`,
+  :class:`.components.ReferenceGenerator`, :class:`.components.SampledPlant`).
+
+Metrics (one value per recorded instant): attitude_error = tr(I - R_e) on SO(3)
+(|log E_r| on other groups), rate_error = |Omega - Omega^c| (backstepping only),
+internal_model_error = |w - delta| (full internal model only).
+"""
+
+from dataclasses import dataclass, field
+import math
+import time
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..config import Scenario
+from ..control import so3 as so3_laws
+from ..control.measurements import so3_body_measurements
+from ..control.regulator import SampledRegulator
+from ..control.theorem1 import theorem1_law
+from .components import ReferenceGenerator, SampledPlant
+from .integrators import rkmk4_step, so3_rkmk4_step
+
+MODES = ('continuous', 'sampled')
+
+
+@dataclass
+class Trajectory:
+    """
+    Recorded run: times (T,) and arrays with a leading time axis (then batch axes).
+
+    states: 'X' (T, ..., n, n), 'X_d' (T, n, n), 'rate' (T, ..., k), 'delta' (T, ..., m),
+    'w' (T, m), 'command' (T, ..., k) (sampled only); metrics: 'attitude_error',
+    'rate_error', 'internal_model_error' (T, ...) or None where not defined.
+    """
+
+    t: np.ndarray
+    states: dict[str, np.ndarray]
+    metrics: dict[str, Optional[np.ndarray]]
+    mode: str
+    dt: float
+    wall_time_s: float = 0.0
+    steps: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+class _ExactExosystemState:
+    """w(t) = expm(S t) w0 in closed form from the eigen-decomposition of the skew S."""
+
+    def __init__(self, S: np.ndarray, w0: np.ndarray) -> None:
+        lam, V = np.linalg.eig(S)
+        self._lam = lam
+        self._V = V
+        self._c = np.linalg.solve(V, w0.astype(complex))
+
+    def __call__(self, t: float) -> np.ndarray:
+        return (self._V @ (np.exp(self._lam * t) * self._c)).real
+
+
+def attitude_error(scenario: Scenario, X: np.ndarray, X_d: np.ndarray) -> np.ndarray:
+    """Return tr(I - R_e), R_e = X^-1 X_d X_r^-1, on SO(3); |log(E_r)| on other groups."""
+    X_r_inv = np.linalg.inv(scenario.regulator.measurements.X_r)
+    E_r = np.linalg.solve(X, X_d) @ X_r_inv
+    if scenario.group.name == 'SO3':
+        return 3.0 - np.trace(E_r, axis1=-2, axis2=-1)
+    return np.linalg.norm(scenario.group.log(E_r), axis=-1)
+
+
+def _metric_norm(a: Optional[np.ndarray]) -> Optional[np.ndarray]:
+    return None if a is None else np.linalg.norm(a, axis=-1)
+
+
+def _has_internal_model(scenario: Scenario) -> bool:
+    return (scenario.values['regulator']['internal_model'] == 'full'
+            and scenario.regulator.internal_model.state_dim == scenario.exosystem.state_dim)
+
+
+def simulate(scenario: Scenario, duration: Optional[float] = None, dt: Optional[float] = None,
+             mode: Optional[str] = None, initial_poses: Optional[np.ndarray] = None,
+             record_every: int = 1, full_state: bool = True,
+             progress: Optional[Callable[[float], None]] = None) -> Trajectory:
+    """
+    Run a scenario; duration/dt/mode default to the scenario's simulation section.
+
+    initial_poses: optional (B, n, n) batch of initial plant attitudes (continuous mode).
+    record_every: keep one sample in that many steps; progress(fraction) is called ~100x.
+    """
+    mode = mode or scenario.sim_mode
+    if mode not in MODES:
+        raise ValueError(f'mode: must be one of {MODES}, got {mode!r}')
+    duration = scenario.duration if duration is None else float(duration)
+    if mode == 'sampled':
+        if initial_poses is not None:
+            raise ValueError('initial_poses: batched runs need mode continuous')
+        return _simulate_sampled(scenario, duration, dt or scenario.control_period,
+                                 record_every, progress)
+    return _simulate_continuous(scenario, duration, dt or scenario.sim_dt, initial_poses,
+                                record_every, full_state, progress)
+
+
+def _steps(duration: float, dt: float) -> int:
+    if not (dt > 0.0 and math.isfinite(dt)):
+        raise ValueError(f'dt: must be a finite step > 0 s, got {dt}')
+    n = int(round(duration / dt))
+    if n < 1:
+        raise ValueError(f'duration: {duration} s is shorter than one step of {dt} s')
+    return n
+
+
+def _simulate_sampled(scenario: Scenario, duration: float, dt: float, record_every: int,
+                      progress: Optional[Callable[[float], None]]) -> Trajectory:
+    n = _steps(duration, dt)
+    ref = ReferenceGenerator(scenario.exosystem, scenario.group, scenario.y_ring)
+    plant = SampledPlant(scenario.plant, scenario.group)
+    reg = SampledRegulator(scenario.regulator)
+    rng = np.random.default_rng(scenario.plant.noise_seed)
+    rs = ref.initial_state(scenario.exosystem_initial)
+    ps = plant.initial_state()
+    gs = reg.initial_state(attitude=scenario.plant.initial_pose)
+    rec: dict[str, list] = {k: [] for k in ('t', 'X', 'X_d', 'rate', 'delta', 'w', 'command',
+                                            'omega_c', 'X_hat')}
+    start = time.perf_counter()
+    for k in range(n + 1):
+        y, rate = plant.measure(ps, ref.directions(rs), rng)
+        command, gs_next, info = reg.step(gs, y, rate, dt)
+        if k % record_every == 0 or k == n:
+            rec['t'].append(k * dt)
+            rec['X'].append(ps.X)
+            rec['X_d'].append(rs.X_d)
+            rec['rate'].append(ps.rate)
+            rec['delta'].append(gs.delta)
+            rec['w'].append(rs.w)
+            rec['command'].append(command)
+            rec['omega_c'].append(info.omega_c if info.omega_c is not None else
+                                  np.full(3, np.nan))
+            rec['X_hat'].append(gs_next.attitude)
+        if k == n:
+            break
+        ps = plant.advance(ps, command, dt)
+        rs = ref.advance(rs, dt)
+        gs = gs_next
+        if progress is not None and k % max(1, n // 100) == 0:
+            progress(k / n)
+    wall = time.perf_counter() - start
+    states = {key: np.asarray(v) for key, v in rec.items() if key != 't'}
+    t = np.asarray(rec['t'])
+    backstepping = scenario.regulator.mode == 'backstepping'
+    metrics = {
+        'attitude_error': attitude_error(scenario, states['X'], states['X_d']),
+        'rate_error': (_metric_norm(states['rate'] - states['omega_c']) if backstepping
+                       else None),
+        'internal_model_error': (_metric_norm(states['w'] - states['delta'])
+                                 if _has_internal_model(scenario) else None),
+    }
+    return Trajectory(t, states, metrics, 'sampled', dt, wall, n)
+
+
+def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
+                         initial_poses: Optional[np.ndarray], record_every: int,
+                         full_state: bool,
+                         progress: Optional[Callable[[float], None]]) -> Trajectory:
+    n = _steps(duration, dt)
+    g = scenario.group
+    reg = scenario.regulator
+    exo_true, model = scenario.exosystem, reg.internal_model
+    w_of_t = _ExactExosystemState(exo_true.S, exo_true.w0)
+    meas = reg.measurements
+    m = model.state_dim
+    X0 = scenario.plant.initial_pose if initial_poses is None else np.asarray(initial_poses)
+    batch = X0.shape[:-2]
+    X_d0 = np.broadcast_to(scenario.exosystem_initial, batch + X0.shape[-2:])
+    delta0 = np.zeros(batch + (m,))
+    rigid = scenario.plant.model == 'rigid_body'
+    if rigid:
+        J_true = scenario.plant.inertia
+        J_true_inv = np.linalg.inv(J_true)
+        rate0 = np.broadcast_to(scenario.plant.initial_rate, batch + (3,))
+        z = np.concatenate([rate0, delta0], axis=-1)
+
+        def field(t, Rs, zz):
+            R, R_d = Rs[..., 0, :, :], Rs[..., 1, :, :]
+            om, d = zz[..., :3], zz[..., 3:]
+            w = w_of_t(t)
+            y = so3_body_measurements(R, R_d, meas.y_ring)
+            out = so3_laws.backstepping_law(R, om, y, d, reg.inertia, reg.gains, model, meas,
+                                            law=reg.law)
+            om_dot = (out.torque - np.cross(om, om @ J_true.T)) @ J_true_inv.T
+            om_d = np.einsum('...ba,b->...a', R_d, exo_true.velocity(w))
+            return (np.stack([om, om_d], axis=-2),
+                    np.concatenate([om_dot, out.delta_dot], axis=-1))
+    elif g.name == 'SO3':
+        z = delta0
+
+        def field(t, Rs, d):
+            R, R_d = Rs[..., 0, :, :], Rs[..., 1, :, :]
+            y = so3_body_measurements(R, R_d, meas.y_ring)
+            om, d_dot = so3_laws.kinematic_law(R, y, d, reg.gains, model, meas)
+            om_d = np.einsum('...ba,b->...a', R_d, exo_true.velocity(w_of_t(t)))
+            return np.stack([om, om_d], axis=-2), d_dot
+    else:
+        z = delta0
+
+        def gen_field(t, Xs, d):
+            X, X_d = Xs
+            y = np.einsum('...ab,ib->...ia', np.linalg.solve(X, X_d), meas.y_ring)
+            u, d_dot = theorem1_law(g, X, y, d, reg.gains, model, meas)
+            u_d = g.hat(exo_true.velocity(w_of_t(t)))
+            xi_d = g.vee(g.adjoint(g.inverse(X_d), u_d))
+            return (u, xi_d), d_dot
+
+    so3_fast = g.name == 'SO3'
+    state = (np.stack([X0, X_d0], axis=-3) if so3_fast else (X0, X_d0)), z
+    rec: dict[str, list] = {k: [] for k in ('t', 'X', 'X_d', 'z')}
+
+    def record(k, st):
+        Xs, zz = st
+        X, X_d = (Xs[..., 0, :, :], Xs[..., 1, :, :]) if so3_fast else Xs
+        rec['t'].append(k * dt)
+        rec['X'].append(X)
+        rec['X_d'].append(X_d)
+        rec['z'].append(zz)
+
+    start = time.perf_counter()
+    record(0, state)
+    for k in range(n):
+        if so3_fast:
+            state = so3_rkmk4_step(field, k * dt, state[0], state[1], dt)
+        else:
+            Xs, zz = rkmk4_step(gen_field, k * dt, state[0], state[1], dt, (g, g))
+            state = (tuple(Xs), zz)
+        if (k + 1) % record_every == 0 or k + 1 == n:
+            record(k + 1, state)
+        if progress is not None and k % max(1, n // 100) == 0:
+            progress(k / n)
+    wall = time.perf_counter() - start
+    t = np.asarray(rec['t'])
+    X, X_d, zs = (np.asarray(rec[key]) for key in ('X', 'X_d', 'z'))
+    w = np.stack([w_of_t(ti) for ti in t])
+    states = {'X': X, 'X_d': X_d, 'w': w}
+    metrics: dict[str, Optional[np.ndarray]] = {
+        'attitude_error': attitude_error(scenario, X, X_d)}
+    delta = zs[..., 3:] if rigid else zs
+    states['delta'] = delta
+    if rigid:
+        states['rate'] = zs[..., :3]
+        y = so3_body_measurements(X, X_d, meas.y_ring)
+        out = so3_laws.backstepping_law(X, zs[..., :3], y, delta, reg.inertia, reg.gains,
+                                        model, meas, law=reg.law)
+        metrics['rate_error'] = _metric_norm(out.rate_error)
+    else:
+        metrics['rate_error'] = None
+    w_b = w.reshape(w.shape[:1] + (1,) * len(batch) + w.shape[1:])
+    metrics['internal_model_error'] = (_metric_norm(w_b - delta)
+                                       if _has_internal_model(scenario) else None)
+    if not full_state:
+        states = {}
+    return Trajectory(t, states, metrics, 'continuous', dt, wall, n)

@@ -1,0 +1,128 @@
+"""
+Sampled-data components of the loop: reference generator and plant, as pure steps.
+
+The same objects run in the sampled simulator (:mod:`.closed_loop`) and inside the ROS
+nodes (exosystem_node, plant_node), so a lockstep ROS run reproduces the simulator exactly.
+"""
+
+from dataclasses import dataclass, replace
+import math
+from typing import Optional
+
+import numpy as np
+
+from ..config import PlantConfig
+from ..control.exosystem import Exosystem
+from ..lie.base import MatrixLieGroup
+from .plants import RigidBody, step_kinematic, step_rigid_body
+
+_GAUSS = (0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0)
+
+
+@dataclass(frozen=True)
+class ReferenceState:
+    """Exosystem state at time t: X_d (n, n) and w (m,)."""
+
+    t: float
+    X_d: np.ndarray
+    w: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class ReferenceGenerator:
+    """
+    Exosystem (eq. ExoSystem) X_d' = mrp(C w) X_d, w' = S w, propagated exactly in w.
+
+    X_d is advanced by the 4th-order Magnus integrator with w evaluated exactly at the two
+    Gauss nodes (w(t) = expm(S t) w0): X_d stays in the group to round-off.
+    """
+
+    exo: Exosystem
+    group: MatrixLieGroup
+    y_ring: np.ndarray
+    substeps: int = 1
+
+    def initial_state(self, X_d0: np.ndarray, t0: float = 0.0) -> ReferenceState:
+        """State at t0 with X_d(t0) = X_d0 and w(t0) = w0 of the exosystem."""
+        return ReferenceState(float(t0), np.array(X_d0, dtype=float), self.exo.w0.copy())
+
+    def advance(self, state: ReferenceState, dt: float) -> ReferenceState:
+        """Advance by dt (s) in `substeps` Magnus-4 steps."""
+        g, exo = self.group, self.exo
+        h = dt / self.substeps
+        phi1, phi2, phi = (exo.transition(c * h) for c in (*_GAUSS, 1.0))
+        X_d, w = state.X_d, state.w
+        for _ in range(self.substeps):
+            A1 = g.hat(exo.velocity(phi1 @ w))
+            A2 = g.hat(exo.velocity(phi2 @ w))
+            omega = 0.5 * h * (A1 + A2) + (math.sqrt(3.0) / 12.0) * h * h * (A2 @ A1 - A1 @ A2)
+            X_d = g.exp(g.vee(omega)) @ X_d
+            w = phi @ w
+        return ReferenceState(state.t + dt, X_d, w)
+
+    def directions(self, state: ReferenceState) -> np.ndarray:
+        """Inertial reference directions X_d y°_i, (nu, n)."""
+        return self.y_ring @ state.X_d.T
+
+    def velocity(self, state: ReferenceState) -> np.ndarray:
+        """Inertial reference velocity vrp(U_d) = C w, (k,)."""
+        return self.exo.velocity(state.w)
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """
+    Plant state at time t: X (n, n) and body velocity (k,) (rigid body: Omega).
+
+    For a kinematic plant `rate` is the velocity applied over the last period (what a
+    velocity-controlled vehicle reports), zero before the first command.
+    """
+
+    t: float
+    X: np.ndarray
+    rate: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class SampledPlant:
+    """Plant held at a zero-order-hold command between samples (rigid body or kinematic)."""
+
+    config: PlantConfig
+    group: MatrixLieGroup
+
+    def __post_init__(self) -> None:
+        """Precompute the rigid body (validates the inertia)."""
+        body = RigidBody(self.config.inertia) if self.config.model == 'rigid_body' else None
+        object.__setattr__(self, 'body', body)
+
+    def initial_state(self, t0: float = 0.0) -> PlantState:
+        """State at t0 from the configuration."""
+        rate = (np.array(self.config.initial_rate, dtype=float)
+                if self.config.model == 'rigid_body' else np.zeros(self.group.tangent_dim))
+        return PlantState(float(t0), np.array(self.config.initial_pose, dtype=float), rate)
+
+    def measure(self, state: PlantState, inertial_directions: np.ndarray,
+                rng: Optional[np.random.Generator] = None) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Body measurements y_i = X^-1 (X_d y°_i) and the measured rate, with noise.
+
+        inertial_directions: (nu, n); returns (y (nu, n), rate (k,)).  Noise (if the config
+        has any) is drawn from `rng`.
+        """
+        y = np.linalg.solve(state.X, inertial_directions.T).T
+        rate = state.rate
+        cfg = self.config
+        if rng is not None and cfg.direction_noise_std > 0.0:
+            y = y + cfg.direction_noise_std * rng.standard_normal(y.shape)
+        if rng is not None and cfg.rate_noise_std > 0.0:
+            rate = rate + cfg.rate_noise_std * rng.standard_normal(rate.shape)
+        return y, rate
+
+    def advance(self, state: PlantState, command: np.ndarray, dt: float) -> PlantState:
+        """Apply `command` (torque or body velocity, (k,)) held over dt (s)."""
+        if self.body is not None:
+            R, rate = step_rigid_body(state.X, state.rate, command, dt, self.body,
+                                      substeps=self.config.substeps)
+            return PlantState(state.t + dt, R, rate)
+        X = step_kinematic(state.X, command, dt, self.group)
+        return replace(state, t=state.t + dt, X=X, rate=np.array(command, dtype=float))

@@ -1,0 +1,162 @@
+"""In-process Recorder on one executor with publishers of several QoS and types."""
+
+from geometry_msgs.msg import Vector3Stamped
+from lie_regulator_ros.bag import qos as qos_mod
+from lie_regulator_ros.bag.reader import BagReader
+from lie_regulator_ros.nodes.recorder_node import Recorder
+from lie_regulator_ros.nodes.recorder_node import RecorderConfigError
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+import pytest
+import rclpy
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import Reader as RosbagsReader
+from rosbags.typesys import get_typestore
+from rosbags.typesys import Stores
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64
+from std_msgs.msg import String
+
+N = 100
+NS = '/lie_regulator'
+
+
+def _publish_all(pubs, executor):
+    """Publish N messages per topic (Imu alternating between its two publishers)."""
+    sent = {f'{NS}/f': [], f'{NS}/v': [], f'{NS}/imu': []}
+    for i in range(N):
+        f = Float64(data=float(i))
+        v = Vector3Stamped()
+        v.header.frame_id = 'base'
+        v.header.stamp.sec = i
+        v.vector.z = float(i)
+        imu = Imu()
+        imu.linear_acceleration.x = float(i)
+        pubs['f'].publish(f)
+        sent[f'{NS}/f'].append(serialize_message(f))
+        # Serialised publish: the recorder must store exactly these bytes (padding included).
+        for topic, pub, msg in ((f'{NS}/v', pubs['v'], v),
+                                (f'{NS}/imu', pubs['imu_be' if i % 2 else 'imu_rel'], imu)):
+            data = serialize_message(msg)
+            pub.publish(data)
+            sent[topic].append(data)
+        executor.spin_once(timeout_sec=0)
+    return sent
+
+
+def test_recorder_in_process(tmp_path, ros_context, executor, spin_until):
+    node = rclpy.create_node('publishers', context=ros_context)
+    reliable = QoSProfile(depth=N)
+    latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pubs = {
+        'f': node.create_publisher(Float64, f'{NS}/f', qos_profile_sensor_data),
+        'v': node.create_publisher(Vector3Stamped, f'{NS}/v', reliable),
+        'imu_be': node.create_publisher(Imu, f'{NS}/imu', qos_profile_sensor_data),
+        'imu_rel': node.create_publisher(Imu, f'{NS}/imu', reliable),
+        'latched': node.create_publisher(String, f'{NS}/latched', latched),
+    }
+    pubs['latched'].publish(String(data='published before the recorder started'))
+    bag = tmp_path / 'run'
+    recorder = Recorder(bag_path=str(bag), poll_period=0.05, context=ros_context)
+    executor.add_node(node)
+    executor.add_node(recorder)
+    topics = {f'{NS}/f', f'{NS}/v', f'{NS}/imu', f'{NS}/latched'}
+    try:
+        assert spin_until(executor, lambda: topics <= set(recorder.subscribed_topics))
+        assert spin_until(executor, lambda: all(
+            p.get_subscription_count() >= 1 for p in pubs.values()))
+        assert spin_until(executor, lambda: recorder.topic_counts()[f'{NS}/latched'] == 1)
+        sent = _publish_all(pubs, executor)
+        assert spin_until(executor, lambda: recorder.message_count >= 3 * N + 1)
+        meta = recorder.close()
+    finally:
+        recorder.destroy_node()
+        node.destroy_node()
+    assert '/rosout' not in recorder.subscribed_topics
+    assert meta.message_count == 3 * N + 1
+
+    # rosbags opens the directory and deserialises every message with its type.
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    counts, recorded = {}, {}
+    with RosbagsReader(bag) as reader:
+        for connection, _timestamp, raw in reader.messages():
+            assert typestore.deserialize_cdr(raw, connection.msgtype) is not None
+            counts[connection.topic] = counts.get(connection.topic, 0) + 1
+            recorded.setdefault(connection.topic, []).append(bytes(raw))
+        qos_by_topic = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+        digests = {c.topic: c.digest for c in reader.connections}
+    assert counts == {f'{NS}/f': N, f'{NS}/v': N, f'{NS}/imu': N, f'{NS}/latched': 1}
+    for topic, payloads in sent.items():
+        assert recorded[topic] == payloads, topic  # raw bytes, unchanged
+    assert len(qos_by_topic[f'{NS}/imu']) == 2
+    assert all(d.startswith('RIHS01_') for d in digests.values())
+
+    # mcap_ros2 decodes every message from the stored schema text alone.
+    decoded = {}
+    with open(bag / 'run_0.mcap', 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _schema, channel, _message, msg in reader.iter_decoded_messages():
+            decoded.setdefault(channel.topic, []).append(msg)
+    assert [m.vector.z for m in decoded[f'{NS}/v']] == [float(i) for i in range(N)]
+    assert decoded[f'{NS}/latched'][0].data == 'published before the recorder started'
+
+    # The bare .mcap file opens too, and carries the offered QoS per topic.
+    bare = BagReader(bag / 'run_0.mcap')
+    assert {t: i.message_count for t, i in bare.topics.items()} == counts
+    offers = bare.topics[f'{NS}/f'].offered_qos_profiles
+    assert [o['reliability'] for o in offers] == ['best_effort']
+    assert sorted(o['reliability'] for o in bare.topics[f'{NS}/imu'].offered_qos_profiles) == \
+        ['best_effort', 'reliable']
+    assert [o['durability'] for o in bare.topics[f'{NS}/latched'].offered_qos_profiles] == \
+        ['transient_local']
+    for message in bare.messages():
+        assert message.log_time >= message.publish_time > 0
+
+
+def test_topic_list_selects_topics(tmp_path, ros_context, executor, spin_until):
+    node = rclpy.create_node('publishers', context=ros_context)
+    keep = node.create_publisher(Float64, f'{NS}/keep', 10)
+    node.create_publisher(Float64, f'{NS}/skip', 10)
+    recorder = Recorder(bag_path=str(tmp_path / 'b'), topics=[f'{NS}/keep'], poll_period=0.05,
+                        compression='none', context=ros_context)
+    executor.add_node(node)
+    executor.add_node(recorder)
+    try:
+        assert spin_until(executor, lambda: recorder.subscribed_topics == [f'{NS}/keep'])
+        assert spin_until(executor, lambda: keep.get_subscription_count() == 1)
+        keep.publish(Float64(data=1.0))
+        assert spin_until(executor, lambda: recorder.message_count == 1)
+        executor.spin_once(timeout_sec=0.2)
+        assert recorder.subscribed_topics == [f'{NS}/keep']
+        assert recorder.wants('/clock') and recorder.wants('/diagnostics')
+    finally:
+        recorder.destroy_node()
+        node.destroy_node()
+    assert BagReader(tmp_path / 'b').metadata.message_count == 1
+
+
+@pytest.mark.parametrize('kwargs, name, allowed', [
+    ({'compression': 'gzip'}, 'compression', 'lz4, none, zstd'),
+    ({'chunk_size': 10}, 'chunk_size', '1024'),
+    ({'poll_period': 0.0}, 'poll_period', '0.01'),
+    ({'topics': ['not/absolute']}, 'topics', 'absolute topic name'),
+])
+def test_bad_parameter_refuses_to_start(tmp_path, ros_context, kwargs, name, allowed):
+    with pytest.raises(RecorderConfigError) as info:
+        Recorder(bag_path=str(tmp_path / 'x'), context=ros_context, **kwargs)
+    assert f"'{name}'" in str(info.value) and allowed in str(info.value)
+    assert not (tmp_path / 'x').exists()
+
+
+def test_profile_round_trip_to_rclpy():
+    profile = qos_mod.make_profile(reliability='best_effort', durability='transient_local',
+                                   depth=5, deadline_ns=qos_mod.INFINITE_NS)
+    qos = qos_mod.profile_to_rclpy(profile)
+    assert qos.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert qos.durability == DurabilityPolicy.TRANSIENT_LOCAL and qos.depth == 5
+    back = qos_mod.profile_from_rclpy(qos)
+    assert back['reliability'] == 'best_effort' and back['deadline'] == {'sec': 0, 'nsec': 0}

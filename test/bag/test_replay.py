@@ -1,0 +1,177 @@
+"""Replay: same bytes and counts as recorded, /clock from the log times, rate scaling."""
+
+import threading
+import time
+
+from geometry_msgs.msg import Vector3Stamped
+from lie_regulator_ros.bag import qos as qos_mod
+from lie_regulator_ros.bag.replay import BagPlayer
+from lie_regulator_ros.bag.replay import replay
+from lie_regulator_ros.bag.writer import BagWriter
+from lie_regulator_ros.nodes.recorder_node import Recorder
+import rclpy
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
+
+NS = '/lie_regulator'
+T0 = 1_700_000_000_000_000_000
+
+
+class Sink:
+    """Raw subscriptions on some topics plus /clock, collecting what arrives."""
+
+    def __init__(self, node, topics):
+        self.data = {t: [] for t in topics}
+        self.clock = []
+        self.arrival = []
+        # Best effort matches both reliable and best-effort replay publishers.
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+        for topic, msg_type in topics.items():
+            node.create_subscription(msg_type, topic, self._make(topic), deep, raw=True)
+        node.create_subscription(
+            Clock, '/clock', lambda m: self.clock.append(m.clock.sec * 10**9 + m.clock.nanosec),
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT))
+
+    def _make(self, topic):
+        def callback(data):
+            self.data[topic].append(data)
+            self.arrival.append(time.monotonic())
+        return callback
+
+    def count(self):
+        return sum(len(v) for v in self.data.values())
+
+
+def _synthetic_bag(path, count=21, period_ns=20_000_000):
+    profile = qos_mod.make_profile(reliability='reliable', depth=10)
+    payloads = []
+    with BagWriter(path) as bag:
+        bag.add_topic(f'{NS}/f', 'std_msgs/msg/Float64', [profile])
+        for i in range(count):
+            data = serialize_message(Float64(data=float(i)))
+            bag.write(f'{NS}/f', data, T0 + i * period_ns)
+            payloads.append(data)
+    return payloads
+
+
+def test_record_then_replay_same_bytes(tmp_path, ros_context, executor, spin_until):
+    source = rclpy.create_node('source', context=ros_context)
+    pub_f = source.create_publisher(Float64, f'{NS}/f', qos_profile_sensor_data)
+    pub_v = source.create_publisher(Vector3Stamped, f'{NS}/v', 10)
+    recorder = Recorder(bag_path=str(tmp_path / 'rec'), poll_period=0.05, context=ros_context)
+    executor.add_node(source)
+    executor.add_node(recorder)
+    assert spin_until(executor, lambda: len(recorder.subscribed_topics) == 2)
+    assert spin_until(executor, lambda: pub_f.get_subscription_count() == 1
+                      and pub_v.get_subscription_count() == 1)
+    sent = {f'{NS}/f': [], f'{NS}/v': []}
+    for i in range(40):
+        for topic, pub, msg in ((f'{NS}/f', pub_f, Float64(data=float(i))),
+                                (f'{NS}/v', pub_v, Vector3Stamped())):
+            data = serialize_message(msg)
+            pub.publish(data)
+            sent[topic].append(data)
+        executor.spin_once(timeout_sec=0.002)
+    assert spin_until(executor, lambda: recorder.message_count == 80)
+    meta = recorder.close()
+    executor.remove_node(recorder)
+    recorder.destroy_node()
+    source.destroy_node()
+
+    sink_node = rclpy.create_node('sink', context=ros_context)
+    sink = Sink(sink_node, {f'{NS}/f': Float64, f'{NS}/v': Vector3Stamped})
+    player_node = rclpy.create_node('player', context=ros_context)
+    player = BagPlayer(player_node, tmp_path / 'rec', rate=4.0)
+    executor.add_node(sink_node)
+    executor.add_node(player_node)
+    try:
+        assert player.wait_for_subscribers(5.0, executor=executor)
+        assert spin_until(executor, lambda: all(
+            p.get_subscription_count() for p in player.publishers.values()))
+        player.run(timeout=10.0, executor=executor)
+        assert player.done and player.published == 80
+        assert spin_until(executor, lambda: sink.count() == 80)
+    finally:
+        player.close()
+        player_node.destroy_node()
+        sink_node.destroy_node()
+    assert sink.data == sent
+    assert sink.clock, 'no /clock received'
+    start, end = meta.starting_time, meta.starting_time + meta.duration
+    assert all(start <= c <= end for c in sink.clock)
+    assert sink.clock == sorted(sink.clock)
+
+
+def _play_duration(path, rate, ros_context, executor, spin_until):
+    sink_node = rclpy.create_node(f'sink_{int(rate * 10)}', context=ros_context)
+    sink = Sink(sink_node, {f'{NS}/f': Float64})
+    node = rclpy.create_node(f'player_{int(rate * 10)}', context=ros_context)
+    player = BagPlayer(node, path, rate=rate, clock_frequency=0.0)
+    executor.add_node(sink_node)
+    executor.add_node(node)
+    try:
+        assert player.wait_for_subscribers(5.0, executor=executor)
+        player.start_timer(0.001)
+        assert spin_until(executor, lambda: player.done and sink.count() == 21, timeout=5.0,
+                          step=0.001)
+        last = T0 + 20 * 20_000_000
+        assert spin_until(executor, lambda: sink.clock and sink.clock[-1] == last, timeout=1.0)
+        return sink.arrival[-1] - sink.arrival[0], sink
+    finally:
+        player.close()
+        executor.remove_node(node)
+        executor.remove_node(sink_node)
+        node.destroy_node()
+        sink_node.destroy_node()
+
+
+def test_replay_rate_scales_timing(tmp_path, ros_context, executor, spin_until):
+    payloads = _synthetic_bag(tmp_path / 'syn')  # 21 messages over 0.4 s of bag time
+    slow, sink1 = _play_duration(tmp_path / 'syn', 1.0, ros_context, executor, spin_until)
+    fast, sink2 = _play_duration(tmp_path / 'syn', 2.0, ros_context, executor, spin_until)
+    assert sink1.data[f'{NS}/f'] == payloads == sink2.data[f'{NS}/f']
+    # Loose bounds: exact timing is measured by the benchmarks, not asserted here.
+    assert 0.3 < slow < 0.8, slow
+    assert 0.35 < fast / slow < 0.75, (fast, slow)
+    assert sink2.clock[0] == T0 and len(sink2.clock) >= 21
+
+
+def test_topic_filter_and_loop(tmp_path, ros_context, executor):
+    _synthetic_bag(tmp_path / 'syn', count=5, period_ns=1_000_000)
+    node = rclpy.create_node('player', context=ros_context)
+    executor.add_node(node)
+    try:
+        none = BagPlayer(node, tmp_path / 'syn', topics=['/other'], publish_clock=False)
+        assert none.publishers == {} and none.run(timeout=1.0) == 0
+        none.close()
+        looping = BagPlayer(node, tmp_path / 'syn', loop=True, rate=10.0)
+        looping.run(timeout=0.3, executor=executor)
+        assert looping.loops >= 2 and looping.published >= 10 and not looping.done
+        looping.close()
+    finally:
+        node.destroy_node()
+
+
+def test_replay_function_own_context(tmp_path, ros_context, ros_domain_id, executor,
+                                     spin_until):
+    payloads = _synthetic_bag(tmp_path / 'syn', count=10, period_ns=5_000_000)
+    sink_node = rclpy.create_node('sink', context=ros_context)
+    sink = Sink(sink_node, {f'{NS}/f': Float64})
+    executor.add_node(sink_node)
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(count=replay(
+        tmp_path / 'syn', rate=2.0, domain_id=ros_domain_id, wait_for_subscribers=10.0,
+        timeout=20.0)))
+    thread.start()
+    try:
+        spin_until(executor, lambda: not thread.is_alive() and sink.count() == 10,
+                   timeout=25.0)
+    finally:
+        thread.join(timeout=25.0)
+        sink_node.destroy_node()
+    assert result.get('count') == 10
+    assert sink.data[f'{NS}/f'] == payloads

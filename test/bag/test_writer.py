@@ -1,0 +1,338 @@
+"""BagWriter, metadata.yaml, reader, info and crash recovery (ROS-free)."""
+
+import json
+import os
+from pathlib import Path
+
+from lie_regulator_ros.bag import qos as qos_mod
+from lie_regulator_ros.bag import yamlfmt
+from lie_regulator_ros.bag.cli import main as cli_main
+from lie_regulator_ros.bag.info import bag_info
+from lie_regulator_ros.bag.info import format_bag_info
+from lie_regulator_ros.bag.metadata import BagMetadata
+from lie_regulator_ros.bag.reader import BagError
+from lie_regulator_ros.bag.reader import BagReader
+from lie_regulator_ros.bag.reader import read_messages
+from lie_regulator_ros.bag.recover import recover_bag
+from lie_regulator_ros.bag.writer import BagWriter
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+import pytest
+from rosbags.rosbag2 import Reader as RosbagsReader
+from rosbags.typesys import get_typestore
+from rosbags.typesys import Stores
+import yaml
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+T0 = 1_700_000_000_000_000_000
+HASH = 'RIHS01_' + '0' * 64
+BEST_EFFORT = qos_mod.make_profile(
+    history='unknown', depth=0, reliability='best_effort', deadline_ns=qos_mod.INFINITE_NS,
+    lifespan_ns=qos_mod.INFINITE_NS, liveliness='automatic',
+    liveliness_lease_duration_ns=qos_mod.INFINITE_NS)
+RELIABLE = dict(BEST_EFFORT, reliability='reliable')
+
+
+def _cdr(type_name: str, **fields) -> bytes:
+    cls = TYPESTORE.types[type_name]
+    return bytes(TYPESTORE.serialize_cdr(_build(type_name, cls, fields), type_name))
+
+
+def _build(type_name, cls, fields):
+    defaults = {
+        'std_msgs/msg/Float64': lambda: cls(data=0.0),
+        'geometry_msgs/msg/Vector3Stamped': lambda: cls(header=_header(), vector=_vec()),
+        'geometry_msgs/msg/WrenchStamped': lambda: cls(
+            header=_header(), wrench=TYPESTORE.types['geometry_msgs/msg/Wrench'](
+                force=_vec(), torque=_vec())),
+    }
+    msg = defaults[type_name]()
+    for key, value in fields.items():
+        setattr(msg, key, value)
+    return msg
+
+
+def _header(sec=1, frame='base'):
+    return TYPESTORE.types['std_msgs/msg/Header'](
+        stamp=TYPESTORE.types['builtin_interfaces/msg/Time'](sec=sec, nanosec=2), frame_id=frame)
+
+
+def _vec(x=1.0, y=2.0, z=3.0):
+    return TYPESTORE.types['geometry_msgs/msg/Vector3'](x=x, y=y, z=z)
+
+
+def _write_bag(path: Path, count: int = 50, **kwargs) -> dict:
+    """Write /f (Float64), /v (Vector3Stamped), /w (WrenchStamped); return the payloads."""
+    payloads = {'/f': [], '/v': [], '/w': []}
+    with BagWriter(path, **kwargs) as bag:
+        bag.add_topic('/f', 'std_msgs/msg/Float64', [BEST_EFFORT], HASH)
+        bag.add_topic('/v', 'geometry_msgs/msg/Vector3Stamped', [RELIABLE, RELIABLE])
+        bag.add_topic('/w', 'geometry_msgs/msg/WrenchStamped', [])
+        for i in range(count):
+            t = T0 + i * 10_000_000
+            items = [('/f', _cdr('std_msgs/msg/Float64', data=float(i))),
+                     ('/v', _cdr('geometry_msgs/msg/Vector3Stamped', vector=_vec(z=i))),
+                     ('/w', _cdr('geometry_msgs/msg/WrenchStamped'))]
+            for k, (topic, data) in enumerate(items):
+                bag.write(topic, data, log_time=t + k, publish_time=t - 1000)
+                payloads[topic].append(data)
+    return payloads
+
+
+def test_metadata_yaml_layout(tmp_path):
+    bag = tmp_path / 'demo'
+    _write_bag(bag, count=10)
+    assert sorted(os.listdir(bag)) == ['demo_0.mcap', 'metadata.yaml']
+    text = (bag / 'metadata.yaml').read_text()
+    data = yaml.safe_load(text)
+    assert list(data) == ['rosbag2_bagfile_information']
+    info = data['rosbag2_bagfile_information']
+    assert list(info) == [
+        'version', 'storage_identifier', 'duration', 'starting_time', 'message_count',
+        'topics_with_message_count', 'compression_format', 'compression_mode',
+        'relative_file_paths', 'files', 'custom_data', 'ros_distro']
+    assert info['version'] == 9
+    assert info['storage_identifier'] == 'mcap'
+    assert info['starting_time'] == {'nanoseconds_since_epoch': T0}
+    assert info['duration'] == {'nanoseconds': 9 * 10_000_000 + 2}
+    assert info['message_count'] == 30
+    assert (info['compression_format'], info['compression_mode']) == ('', '')
+    assert info['relative_file_paths'] == ['demo_0.mcap']
+    assert info['files'] == [{'path': 'demo_0.mcap',
+                              'starting_time': {'nanoseconds_since_epoch': T0},
+                              'duration': {'nanoseconds': 9 * 10_000_000 + 2},
+                              'message_count': 30}]
+    assert info['custom_data'] is None and info['ros_distro'] == 'jazzy'
+    topic = info['topics_with_message_count'][0]
+    assert list(topic) == ['topic_metadata', 'message_count']
+    assert list(topic['topic_metadata']) == [
+        'name', 'type', 'serialization_format', 'offered_qos_profiles', 'type_description_hash']
+    assert topic['topic_metadata']['offered_qos_profiles'] == [BEST_EFFORT]
+    assert topic['topic_metadata']['type_description_hash'] == HASH
+    assert topic['message_count'] == 10
+    # yaml-cpp's block style: sequences indented under their key, no trailing newline.
+    assert '  topics_with_message_count:\n    - topic_metadata:\n        name: /f\n' in text
+    assert '        offered_qos_profiles:\n          - history: unknown\n' in text
+    assert '  custom_data: ~\n  ros_distro: jazzy' in text and not text.endswith('\n')
+    assert '  compression_format: ""\n' in text
+    assert BagMetadata.from_yaml(text).to_yaml() == text
+
+
+def test_qos_strings_match_rosbag2():
+    text = qos_mod.dump_profiles([BEST_EFFORT])
+    assert text == (
+        '- history: unknown\n  depth: 0\n  reliability: best_effort\n  durability: volatile\n'
+        '  deadline:\n    sec: 9223372036\n    nsec: 854775807\n'
+        '  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n'
+        '  liveliness: automatic\n'
+        '  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n'
+        '  avoid_ros_namespace_conventions: false')
+    assert qos_mod.dump_profiles([]) == '[]'
+    assert qos_mod.parse_profiles(text) == [BEST_EFFORT]
+    # Metadata version <= 8 stored the policies as integers.
+    old = text.replace('unknown', '3').replace('best_effort', '2').replace(
+        'volatile', '2').replace('automatic', '1')
+    assert qos_mod.parse_profiles(old) == [BEST_EFFORT]
+    assert yamlfmt.scalar('') == '""' and yamlfmt.scalar('true') == '"true"'
+    assert yamlfmt.scalar('a: b') == '"a: b"' and yamlfmt.scalar('/a/b_c') == '/a/b_c'
+
+
+def test_qos_adaptation_rules():
+    adapted = qos_mod.adapt_request_to_offers([BEST_EFFORT, RELIABLE])
+    assert adapted['reliability'] == 'best_effort'
+    assert qos_mod.adapt_request_to_offers([RELIABLE])['reliability'] == 'reliable'
+    latched = dict(RELIABLE, durability='transient_local')
+    assert qos_mod.adapt_request_to_offers([latched])['durability'] == 'transient_local'
+    assert qos_mod.adapt_request_to_offers([latched, RELIABLE])['durability'] == 'volatile'
+    assert qos_mod.adapt_request_to_offers([], depth=None)['history'] == 'keep_all'
+    offer = qos_mod.adapt_offer_to_recorded_offers([latched, latched])
+    assert (offer['durability'], offer['history'], offer['depth']) == (
+        'transient_local', 'keep_last', 10)
+    assert qos_mod.adapt_offer_to_recorded_offers([latched, BEST_EFFORT]) == \
+        qos_mod.make_profile()
+
+
+def test_mcap_records_as_rosbag2_writes_them(tmp_path):
+    bag = tmp_path / 'demo'
+    _write_bag(bag, count=5)
+    with open(bag / 'demo_0.mcap', 'rb') as stream:
+        reader = make_reader(stream)
+        assert reader.get_header().profile == 'ros2'
+        summary = reader.get_summary()
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert set(schemas) == {'std_msgs/msg/Float64', 'geometry_msgs/msg/Vector3Stamped',
+                                'geometry_msgs/msg/WrenchStamped'}
+        assert {s.encoding for s in schemas.values()} == {'ros2msg'}
+        wrench = schemas['geometry_msgs/msg/WrenchStamped'].data.decode()
+        assert 'MSG: geometry_msgs/Vector3\n' in wrench and 'MSG: std_msgs/Header\n' in wrench
+        channels = {c.topic: c for c in summary.channels.values()}
+        assert {c.message_encoding for c in channels.values()} == {'cdr'}
+        assert set(channels['/f'].metadata) == {'offered_qos_profiles', 'topic_type_hash'}
+        assert channels['/f'].metadata['topic_type_hash'] == HASH
+        assert qos_mod.parse_profiles(channels['/v'].metadata['offered_qos_profiles']) == \
+            [RELIABLE, RELIABLE]
+        assert {c.compression for c in summary.chunk_indexes} == {'zstd'}
+        assert summary.statistics.message_count == 15
+        records = [m for m in reader.iter_metadata() if m.name == 'rosbag2']
+        # rosbag2's SequentialWriter calls update_metadata at open and at close.
+        assert len(records) == 2
+        first = BagMetadata.from_yaml(records[0].metadata['serialized_metadata'])
+        last = BagMetadata.from_yaml(records[-1].metadata['serialized_metadata'])
+        assert first.message_count == 0 and last.message_count == 15
+        assert 'rosbag2_bagfile_information' not in records[-1].metadata['serialized_metadata']
+        assert last.to_dict() == BagMetadata.from_yaml(
+            (bag / 'metadata.yaml').read_text()).to_dict()
+
+
+def test_other_tools_read_the_bag(tmp_path):
+    bag = tmp_path / 'demo'
+    payloads = _write_bag(bag, count=20, compression='lz4', chunk_size=2048)
+    counts = {}
+    with RosbagsReader(bag) as reader:
+        for connection, timestamp, raw in reader.messages():
+            msg = TYPESTORE.deserialize_cdr(raw, connection.msgtype)
+            assert msg is not None and timestamp >= T0
+            counts[connection.topic] = counts.get(connection.topic, 0) + 1
+    assert counts == {'/f': 20, '/v': 20, '/w': 20}
+    decoded = 0
+    with open(bag / 'demo_0.mcap', 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _schema, channel, _message, msg in reader.iter_decoded_messages():
+            if channel.topic == '/v':
+                assert msg.vector.z == float(decoded // 1)
+                decoded += 1
+    assert decoded == 20
+    messages = list(read_messages(bag / 'demo_0.mcap', topics=['/w']))
+    assert [m.data for m in messages] == payloads['/w']
+    assert all(m.publish_time == m.log_time - 1002 for m in messages)
+
+
+def test_bare_mcap_and_info(tmp_path, capsys):
+    bag = tmp_path / 'demo'
+    _write_bag(bag, count=7)
+    from_dir = bag_info(bag)
+    from_file = bag_info(bag / 'demo_0.mcap')
+    assert from_dir['metadata_source'] == 'metadata.yaml'
+    assert from_file['metadata_source'] == 'mcap'
+    for key in ('message_count', 'start_ns', 'end_ns', 'duration_ns', 'topics', 'files',
+                'ros_distro', 'storage_identifier'):
+        assert from_dir[key] == from_file[key], key
+    assert from_file['message_count'] == 21 and from_file['complete']
+    text = format_bag_info(from_file)
+    assert 'Storage id:        mcap\n' in text and 'Messages:          21\n' in text
+    assert 'Topic information: Topic: /f | Type: std_msgs/msg/Float64 | Count: 7 | ' \
+        'Serialization Format: cdr\n' in text
+    (bag / 'metadata.yaml').unlink()
+    assert BagReader(bag).metadata.message_count == 21
+    assert cli_main(['bag-info', str(bag), '--json']) == 0
+    assert json.loads(capsys.readouterr().out)['message_count'] == 21
+    assert cli_main(['bag-info', str(tmp_path / 'missing')]) == 1
+    with pytest.raises(BagError):
+        BagReader(tmp_path)
+
+
+def test_unknown_type_recorded_with_empty_schema(tmp_path):
+    bag = tmp_path / 'odd'
+    with BagWriter(bag) as writer:
+        writer.add_topic('/odd', 'no_such_pkg/msg/Thing', [RELIABLE])
+        writer.write('/odd', b'\x00\x01\x00\x00\x01\x02', T0)
+    schemas = BagReader(bag).schema_texts()
+    assert schemas == {'no_such_pkg/msg/Thing': ('', '')}
+    with RosbagsReader(bag) as reader:
+        assert [c.msgtype for c in reader.connections] == ['no_such_pkg/msg/Thing']
+        assert [raw for _c, _t, raw in reader.messages()] == [b'\x00\x01\x00\x00\x01\x02']
+
+
+def test_writer_refuses_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match='compression'):
+        BagWriter(tmp_path / 'a', compression='gzip')
+    with pytest.raises(ValueError, match='chunk_size'):
+        BagWriter(tmp_path / 'b', chunk_size=10)
+    _write_bag(tmp_path / 'c', count=1)
+    with pytest.raises(FileExistsError):
+        BagWriter(tmp_path / 'c')
+    with BagWriter(tmp_path / 'd') as writer:
+        with pytest.raises(KeyError):
+            writer.write('/nope', b'', T0)
+    with pytest.raises(ValueError, match='closed'):
+        writer.write('/nope', b'', T0)
+
+
+class FakeClock:
+    """Monotonic clock that advances only when told."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_flush_period_bounds_the_loss_and_recover_restores(tmp_path):
+    clock = FakeClock()
+    bag = tmp_path / 'crash'
+    writer = BagWriter(bag, flush_period=1.0, clock=clock, chunk_size=64 * 1024)
+    writer.add_topic('/f', 'std_msgs/msg/Float64', [BEST_EFFORT], HASH)
+    writer.add_topic('/v', 'geometry_msgs/msg/Vector3Stamped', [RELIABLE])
+    payloads = []
+    for i in range(30):
+        data = _cdr('std_msgs/msg/Float64', data=float(i))
+        writer.write('/f', data, T0 + i)
+        writer.write('/v', _cdr('geometry_msgs/msg/Vector3Stamped'), T0 + i)
+        payloads.append(data)
+        if i % 10 == 9:
+            clock.now += 1.5
+            assert writer.maybe_flush()
+    writer.write('/f', b'lost', T0 + 99)  # in memory only: lost with the process
+    # Simulate kill -9: the process dies without close(); keep what reached the OS.
+    data = (bag / 'crash_0.mcap').read_bytes()
+    crashed = tmp_path / 'copy'
+    crashed.mkdir()
+    (crashed / 'crash_0.mcap').write_bytes(data)
+    reader = BagReader(crashed)
+    assert not reader.complete
+    assert reader.metadata.message_count == 60
+    assert [m.data for m in reader.messages(['/f'])] == payloads
+    # A torn write in the middle of the last chunk: everything before it is kept.
+    (crashed / 'crash_0.mcap').write_bytes(data + b'\x06' + b'\xff' * 20)
+    report = recover_bag(crashed)
+    assert report.files[0].rewritten and report.files[0].error
+    assert report.metadata.message_count == 60
+    assert BagReader(crashed).complete
+    with RosbagsReader(crashed) as rosbags_reader:
+        topics = [c.topic for c, _t, _raw in rosbags_reader.messages()]
+        assert topics.count('/f') == 30 and topics.count('/v') == 30
+        qos_f = [c for c in rosbags_reader.connections if c.topic == '/f'][0]
+        assert qos_f.digest == HASH
+    info = yaml.safe_load((crashed / 'metadata.yaml').read_text())
+    assert info['rosbag2_bagfile_information']['ros_distro'] == 'jazzy'
+    writer.close()
+
+
+def test_recover_intact_bag_only_reindexes(tmp_path, capsys):
+    bag = tmp_path / 'fine'
+    _write_bag(bag, count=3)
+    before = (bag / 'fine_0.mcap').read_bytes()
+    (bag / 'metadata.yaml').unlink()
+    assert cli_main(['bag-recover', str(bag)]) == 0
+    assert 'intact' in capsys.readouterr().out
+    assert (bag / 'fine_0.mcap').read_bytes() == before
+    assert BagReader(bag).metadata_source == 'metadata.yaml'
+    assert BagReader(bag).metadata.message_count == 9
+
+
+def test_any_truncation_reads_a_prefix(tmp_path):
+    bag = tmp_path / 'cut'
+    _write_bag(bag, count=40, chunk_size=1024, flush_period=1e-9)
+    data = (bag / 'cut_0.mcap').read_bytes()
+    previous = -1
+    for cut in range(100, len(data), max(1, len(data) // 37)):
+        target = tmp_path / f'at{cut}'
+        target.mkdir()
+        (target / 'cut_0.mcap').write_bytes(data[:cut])
+        count = sum(1 for _ in read_messages(target))
+        assert count >= previous
+        previous = count
+        if cut % 3 == 0:
+            assert recover_bag(target).metadata.message_count == count
+    assert previous > 100
