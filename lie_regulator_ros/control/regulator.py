@@ -36,7 +36,9 @@ class RegulatorConfig:
 
     mode: 'backstepping' (Proposition 3, torque), 'kinematic' (Proposition 2, body rate) or
     'general' (Theorem 1 on `group`, body velocity); law: 'corrected' | 'printed' (backstepping
-    only); inertia: (3, 3) the controller's J; attitude_propagation: 'zoh' | 'coning'.
+    only); inertia: (3, 3) the controller's J; attitude_propagation: 'zoh' | 'coning';
+    command_limit: optional (k,) per-axis bound (> 0, inf = none) of |command|;
+    anti_windup: skip the internal-model innovation while the command saturates.
     """
 
     mode: str
@@ -47,6 +49,8 @@ class RegulatorConfig:
     law: str = 'corrected'
     inertia: np.ndarray = field(default_factory=lambda: np.eye(3))
     attitude_propagation: Optional[str] = None
+    command_limit: Optional[np.ndarray] = None
+    anti_windup: bool = True
 
     def __post_init__(self) -> None:
         """Validate the mode/law/group combination and dimensions."""
@@ -77,6 +81,14 @@ class RegulatorConfig:
             raise ValueError(
                 f'attitude_propagation: must be one of {ATTITUDE_PROPAGATION}, got {prop!r}')
         object.__setattr__(self, 'attitude_propagation', prop)
+        if self.command_limit is not None:
+            limit = np.broadcast_to(np.asarray(self.command_limit, dtype=float),
+                                    (self.command_dim,)).copy()
+            if np.any(np.isnan(limit)) or np.any(limit <= 0.0):
+                raise ValueError(f'command_limit: each axis must be > 0 (inf for none), '
+                                 f'got {limit.tolist()}')
+            object.__setattr__(self, 'command_limit',
+                               None if np.all(np.isinf(limit)) else limit)
 
     @property
     def command_dim(self) -> int:
@@ -106,13 +118,16 @@ class StepInfo:
     Monitoring values of one step.
 
     cost (1/2) sum w|e|^2, rate error Omega~ and virtual command Omega^c (backstepping
-    only, else None), and delta' at the sample.
+    only, else None), delta' at the sample, whether the command was saturated and whether
+    the step was a hold (safe command, internal model not innovated).
     """
 
     cost: float
     rate_error: Optional[np.ndarray]
     omega_c: Optional[np.ndarray]
     delta_dot: np.ndarray
+    saturated: bool = False
+    held: bool = False
 
 
 def _coning_increment(v0: np.ndarray, v1: np.ndarray, dt: float) -> np.ndarray:
@@ -175,11 +190,40 @@ class SampledRegulator:
             command, delta_dot = theorem1_law(cfg.group, X, y, state.delta, cfg.gains, exo,
                                               cfg.measurements)
             rate_error = omega_c = None
-        # delta' = S delta + b with b held over the period: exact ZOH discretisation.
-        b = delta_dot - exo.S @ state.delta
-        delta_next = exo.transition(dt) @ state.delta + exo.zoh_input_matrix(dt) @ b
+        saturated = False
+        if cfg.command_limit is not None:
+            saturated = bool(np.any(np.abs(command) > cfg.command_limit))
+            command = np.clip(command, -cfg.command_limit, cfg.command_limit)
+        if not np.all(np.isfinite(command)) or not np.all(np.isfinite(delta_dot)):
+            return self.hold(state, rate, dt)
+        if saturated and cfg.anti_windup:
+            delta_next = exo.transition(dt) @ state.delta
+        else:
+            # delta' = S delta + b with b held over the period: exact ZOH discretisation.
+            b = delta_dot - exo.S @ state.delta
+            delta_next = exo.transition(dt) @ state.delta + exo.zoh_input_matrix(dt) @ b
         e = cfg.measurements.y_ref - y
         cost = 0.5 * float(np.einsum('i,ia,ia->', cfg.measurements.weights, e, e))
         next_state = replace(state, delta=delta_next, attitude=X,
                              last_rate=np.array(rate, dtype=float), steps=state.steps + 1)
-        return command, next_state, StepInfo(cost, rate_error, omega_c, delta_dot)
+        return command, next_state, StepInfo(cost, rate_error, omega_c, delta_dot,
+                                             saturated=saturated)
+
+    def hold(self, state: RegulatorState, rate: Optional[np.ndarray], dt: float
+             ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
+        """
+        Safe step: zero command, internal model propagated by its own dynamics only.
+
+        delta+ = expm(S dt) delta (no innovation: since S is skew, |w - delta| is preserved,
+        so the model neither learns from bad data nor drifts out of phase).  The attitude
+        estimate is propagated with `rate` if it is valid (finite), else with the last rate.
+        """
+        exo = self.config.internal_model
+        valid_rate = rate is not None and bool(np.all(np.isfinite(rate)))
+        use = np.array(rate, dtype=float) if valid_rate else state.last_rate
+        X = state.attitude if use is None else self.propagate_attitude(state, use, dt)
+        next_state = replace(state, delta=exo.transition(dt) @ state.delta, attitude=X,
+                             last_rate=use, steps=state.steps + 1)
+        zero = np.zeros(self.config.command_dim)
+        return zero, next_state, StepInfo(float('nan'), None, None,
+                                          exo.S @ state.delta, held=True)

@@ -79,3 +79,40 @@ def test_general_mode_needs_matching_dimensions():
     with pytest.raises(ValueError, match='internal_model: C has 3 rows'):
         RegulatorConfig(mode='general', gains=GAINS, internal_model=EXO, measurements=MEAS,
                         group=lie.SE3)
+
+
+def test_saturation_and_anti_windup():
+    rng = np.random.default_rng(3)
+    limit = np.array([0.1, 0.2, np.inf])
+    reg = SampledRegulator(RegulatorConfig(mode='backstepping', gains=GAINS, internal_model=EXO,
+                                           measurements=MEAS, inertia=J, command_limit=limit))
+    free = _regulator()
+    R = random_rotation(rng)
+    y = np.stack([random_rotation(rng)[:, 0], random_rotation(rng)[:, 0]])
+    om = 3.0 * rng.normal(size=3)
+    state = reg.initial_state(attitude=R, delta=rng.normal(size=EXO.state_dim))
+    u, nxt, info = reg.step(state, y, om, 0.01)
+    u_free, _, _ = free.step(state, y, om, 0.01)
+    assert info.saturated
+    np.testing.assert_allclose(u, np.clip(u_free, -limit, limit))
+    # anti-windup: no innovation, delta only follows its own dynamics
+    np.testing.assert_allclose(nxt.delta, EXO.transition(0.01) @ state.delta, atol=1e-14)
+
+
+def test_hold_preserves_internal_model_error_and_commands_zero():
+    reg = _regulator()
+    rng = np.random.default_rng(4)
+    w = rng.normal(size=EXO.state_dim)
+    state = reg.initial_state(delta=rng.normal(size=EXO.state_dim))
+    err0 = np.linalg.norm(w - state.delta)
+    for _ in range(50):
+        u, state, info = reg.hold(state, None, 0.01)
+        w = EXO.transition(0.01) @ w
+        assert info.held and not np.any(u)
+    assert np.linalg.norm(w - state.delta) == pytest.approx(err0, rel=1e-12)
+
+
+def test_bad_command_limit():
+    with pytest.raises(ValueError, match='command_limit: each axis must be > 0'):
+        RegulatorConfig(mode='backstepping', gains=GAINS, internal_model=EXO,
+                        measurements=MEAS, command_limit=[1.0, 0.0, 1.0])
