@@ -14,6 +14,7 @@ measured body velocity (angular rate) and returns the command held until t_{k+1}
 """
 
 from dataclasses import dataclass, field, replace
+import math
 from typing import Optional
 
 import numpy as np
@@ -23,6 +24,7 @@ from ..lie.base import MatrixLieGroup
 from . import so3 as so3_laws
 from .exosystem import Exosystem
 from .measurements import MeasurementModel
+from .so3_kernel import SO3Kernel
 from .theorem1 import Gains, theorem1_law
 
 MODES = ('backstepping', 'kinematic', 'general')
@@ -118,14 +120,13 @@ class StepInfo:
     Monitoring values of one step.
 
     cost (1/2) sum w|e|^2, rate error Omega~ and virtual command Omega^c (backstepping
-    only, else None), delta' at the sample, whether the command was saturated and whether
-    the step was a hold (safe command, internal model not innovated).
+    only, else None), whether the command was saturated and whether the step was a hold
+    (safe command, internal model not innovated).
     """
 
     cost: float
     rate_error: Optional[np.ndarray]
     omega_c: Optional[np.ndarray]
-    delta_dot: np.ndarray
     saturated: bool = False
     held: bool = False
 
@@ -137,9 +138,26 @@ def _coning_increment(v0: np.ndarray, v1: np.ndarray, dt: float) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class SampledRegulator:
-    """The regulator as a pure step function over RegulatorState (see module docstring)."""
+    """
+    The regulator as a pure step function over RegulatorState (see module docstring).
+
+    fast=True evaluates the SO(3) modes with :class:`.so3_kernel.SO3Kernel` (float
+    arithmetic); fast=False with the batched numpy laws of :mod:`.so3` (the reference).
+    """
 
     config: RegulatorConfig
+    fast: bool = True
+
+    def __post_init__(self) -> None:
+        """Build the fast SO(3) kernel for the SO(3) modes (same results, ~10x cheaper)."""
+        cfg = self.config
+        kernel = None
+        if self.fast and cfg.mode in ('backstepping', 'kinematic'):
+            kernel = SO3Kernel(cfg.mode, cfg.law, cfg.gains.k_p, cfg.gains.k_i, cfg.gains.k_d,
+                               cfg.internal_model, cfg.measurements.y_ref,
+                               cfg.measurements.weights, cfg.inertia,
+                               coning=cfg.attitude_propagation == 'coning')
+        object.__setattr__(self, '_kernel', kernel)
 
     def initial_state(self, attitude: Optional[np.ndarray] = None,
                       delta: Optional[np.ndarray] = None) -> RegulatorState:
@@ -174,6 +192,8 @@ class SampledRegulator:
         (s) until the next step; attitude: optional externally measured X (n, n) that
         replaces the gyro-propagated estimate.  Returns (command (k,), next state, info).
         """
+        if self._kernel is not None and attitude is None:
+            return self._kernel_step(state, y, rate, dt)
         cfg = self.config
         X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude
         exo = cfg.internal_model
@@ -206,8 +226,36 @@ class SampledRegulator:
         cost = 0.5 * float(np.einsum('i,ia,ia->', cfg.measurements.weights, e, e))
         next_state = replace(state, delta=delta_next, attitude=X,
                              last_rate=np.array(rate, dtype=float), steps=state.steps + 1)
-        return command, next_state, StepInfo(cost, rate_error, omega_c, delta_dot,
-                                             saturated=saturated)
+        return command, next_state, StepInfo(cost, rate_error, omega_c, saturated=saturated)
+
+    def _kernel_step(self, state: RegulatorState, y: np.ndarray, rate: np.ndarray,
+                     dt: float) -> tuple[np.ndarray, RegulatorState, StepInfo]:
+        """Run :meth:`step` on the SO(3) kernel (identical results, fewer numpy calls)."""
+        k = self._kernel
+        cfg = self.config
+        rate_l = rate.tolist() if isinstance(rate, np.ndarray) else [float(v) for v in rate]
+        last = None if state.last_rate is None else state.last_rate.tolist()
+        R = k.propagate(state.attitude.ravel().tolist(), last, rate_l, dt)
+        command, beta, omega_c, rate_error, cost, prod, G = k.law(
+            R, np.asarray(y, dtype=float).tolist(), rate_l, state.delta, dt)
+        saturated = False
+        if cfg.command_limit is not None:
+            lim = cfg.command_limit
+            saturated = any(abs(c) > lim[i] for i, c in enumerate(command))
+            command = [min(max(c, -lim[i]), lim[i]) for i, c in enumerate(command)]
+        # NaN and Inf propagate into the sum (an overflowing sum also counts as bad).
+        if not math.isfinite(sum(command) + sum(beta)):
+            return self.hold(state, rate, dt)
+        if saturated and cfg.anti_windup:
+            delta_next = prod[6:]
+        else:
+            delta_next = prod[6:] + G @ np.array(beta)
+        next_state = RegulatorState(delta_next, np.array(R).reshape(3, 3),
+                                    np.array(rate_l), state.steps + 1)
+        return (np.array(command), next_state,
+                StepInfo(cost, None if rate_error is None else np.array(rate_error),
+                         np.array(omega_c) if rate_error is not None else None,
+                         saturated=saturated))
 
     def hold(self, state: RegulatorState, rate: Optional[np.ndarray], dt: float
              ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
@@ -225,5 +273,4 @@ class SampledRegulator:
         next_state = replace(state, delta=exo.transition(dt) @ state.delta, attitude=X,
                              last_rate=use, steps=state.steps + 1)
         zero = np.zeros(self.config.command_dim)
-        return zero, next_state, StepInfo(float('nan'), None, None,
-                                          exo.S @ state.delta, held=True)
+        return zero, next_state, StepInfo(float('nan'), None, None, held=True)
