@@ -1,4 +1,5 @@
-"""Structure-preserving 4th-order integrators on a product of matrix Lie groups and R^p.
+"""
+Structure-preserving 4th-order integrators on a product of matrix Lie groups and R^p.
 
 The state is ``(Xs, z)``: ``Xs`` a tuple of K group elements X_j of shape (..., n_j, n_j)
 (one per factor, each described by a ``MatrixLieGroup`` of :mod:`lie_regulator_ros.lie`)
@@ -23,10 +24,16 @@ Methods (both 4th order, 4 field evaluations per step):
 * ``cf4`` -- the commutator-free method of Celledoni, Marthinsen and Owren (2003), here in
   its left-trivialised (mirrored) form: five exponentials per step, no commutators.
 
-``rkmk4`` is the default (:data:`DEFAULT_METHOD`): on the test problems of
-``test/sim/test_integrators.py`` it has a 2-5x smaller error constant than ``cf4`` and on
-SO(3) it needs four exponentials per step instead of five (see the module tests and the
-project docs for the measured figures).
+``rkmk4`` is the default (:data:`DEFAULT_METHOD`). Measured when it was chosen: both have
+order 4.00 +- 0.02 and the same classical RK4 update of the R^p part; their cost on the SO(3)
+fast path is equal within the timing noise (RKMK4: 4 exponentials + 3 dexp^-1 series of
+two cross products, CF4: 5 exponentials). Which one is more accurate depends on the problem,
+by less than a factor 2: CF4 by 15-45 % on slowly rotating kinematic / closed-loop tests,
+RKMK4 by 10-40 % once the rotation per step is large (|Omega| dt >= 0.25 rad, tumbling
+bodies, random exp(ta) exp(tb) with |a|, |b| ~ 10). RKMK4 is kept as default for that
+coarse-step regime (sampled plants at dt = 1e-2 with fast manoeuvres); CF4 is selectable
+(``method='cf4'``) and has no commutators, which makes it cheaper on generic groups whose
+products are expensive (e.g. batched SE(3)).
 
 Two families of step functions are provided:
 
@@ -40,7 +47,7 @@ Two families of step functions are provided:
 """
 
 import math
-from typing import Callable, Protocol, Sequence, Tuple
+from typing import Callable, Protocol, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -63,7 +70,8 @@ __all__ = [
 
 
 class GroupLike(Protocol):
-    """What the integrators need from a group: a ``MatrixLieGroup`` satisfies it.
+    """
+    What the integrators need from a group: a ``MatrixLieGroup`` satisfies it.
 
     ``hat`` (..., k) -> (..., n, n), ``vee`` (..., n, n) -> (..., k) and ``exp``
     (..., k) -> (..., n, n). If ``name == 'SO3'`` the commutator is the cross product.
@@ -95,12 +103,17 @@ _EYE3.setflags(write=False)
 _HAT_IDX = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0])
 _HAT_SGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0])
 _HAT_SGN.setflags(write=False)
+_HAT_IDX.setflags(write=False)
 _OUT_A = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2])
 _OUT_B = np.array([0, 1, 2, 0, 1, 2, 0, 1, 2])
+_OUT_A.setflags(write=False)
+_OUT_B.setflags(write=False)
 _EYE9 = _EYE3.reshape(9).copy()
 _EYE9.setflags(write=False)
 _I1 = np.array([1, 2, 0])
 _I2 = np.array([2, 0, 1])
+_I1.setflags(write=False)
+_I2.setflags(write=False)
 # sin(x)/x is evaluated at max(x, _TINY): exactly 1 in floating point below ~1e-8.
 _TINY = 1e-300
 # From this many entries of R (384 rotations) the flat SO(3) kernels are used.
@@ -119,7 +132,8 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def commutator(group: GroupLike, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Return the Lie bracket in coordinates, vee([hat(u), hat(v)]); (..., k) -> (..., k).
+    """
+    Return the Lie bracket in coordinates, vee([hat(u), hat(v)]); (..., k) -> (..., k).
 
     For SO(3) (``group.name == 'SO3'``) this is the cross product u x v.
     """
@@ -131,7 +145,8 @@ def commutator(group: GroupLike, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def dexpinv(group: GroupLike, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Return dexp^-1_u(v) truncated for 4th order: v - 1/2 [u, v] + 1/12 [u, [u, v]].
+    """
+    Return dexp^-1_u(v) truncated for 4th order: v - 1/2 [u, v] + 1/12 [u, [u, v]].
 
     Munthe-Kaas' (right-trivialised) convention: d/dt exp(u) = dexp_u(du/dt) exp(u).
     Shapes: u, v (..., k) -> (..., k). The omitted terms are O(|u|^4 |v|).
@@ -143,8 +158,14 @@ def dexpinv(group: GroupLike, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def _dexpinv_left(group: GroupLike, theta: np.ndarray, xi: np.ndarray) -> np.ndarray:
     """dexp^-1_{-theta}(xi) = xi + 1/2 [theta, xi] + 1/12 [theta, [theta, xi]] (truncated)."""
-    c1 = commutator(group, theta, xi)
-    return xi + 0.5 * c1 + _TWELFTH * commutator(group, theta, c1)
+    if _is_so3(group):
+        c1 = _cross(theta, xi)
+        return xi + 0.5 * c1 + _TWELFTH * _cross(theta, c1)
+    # in matrix form: two hats, four products and one vee
+    u = group.hat(theta)
+    v = group.hat(xi)
+    c1 = u @ v - v @ u
+    return group.vee(v + 0.5 * c1 + _TWELFTH * (u @ c1 - c1 @ u))
 
 
 # --------------------------------------------------------------------------- generic steps
@@ -158,21 +179,31 @@ def _right_mul_exp(groups: Sequence[GroupLike], xs: Sequence[np.ndarray],
 def rkmk4_step(field: GroupField, t: float, Xs: Sequence[np.ndarray], z: np.ndarray,
                dt: float, groups: Sequence[GroupLike]) -> Tuple[Tuple[np.ndarray, ...],
                                                                 np.ndarray]:
-    """Advance ``(Xs, z)`` from t to t + dt by RKMK4 on G_1 x ... x G_K x R^p.
-
-    Args:
-        field: ``field(t, Xs, z) -> (xis, zdot)``, left-trivialised body velocities
-            xis[j] (..., k_j) (dX_j/dt = X_j hat(xi_j)) and zdot (..., p).
-        t: current time.
-        Xs: K group elements, Xs[j] of shape (..., n_j, n_j); K may be 0.
-        z: Euclidean state (..., p); p may be 0.
-        dt: step size.
-        groups: K group objects (``MatrixLieGroup`` or anything with hat, vee, exp).
-
-    Returns:
-        ``(Xs_new, z_new)`` with the shapes of the input; Xs_new[j] = Xs[j] exp(Theta_j).
+    """
+    Advance ``(Xs, z)`` from t to t + dt by RKMK4 on G_1 x ... x G_K x R^p.
 
     With no group factor this is exactly the classical RK4 method.
+
+    Parameters
+    ----------
+    field
+        ``field(t, Xs, z) -> (xis, zdot)``, left-trivialised body velocities
+        xis[j] (..., k_j) (dX_j/dt = X_j hat(xi_j)) and zdot (..., p).
+    t
+        Current time.
+    Xs
+        K group elements, Xs[j] of shape (..., n_j, n_j); K may be 0.
+    z
+        Euclidean state (..., p); p may be 0.
+    dt
+        Step size.
+    groups
+        K group objects (``MatrixLieGroup`` or anything with hat, vee, exp).
+
+    Returns
+    -------
+    ``(Xs_new, z_new)`` with the shapes of the input; Xs_new[j] = Xs[j] exp(Theta_j).
+
     """
     h = float(dt)
     hh = 0.5 * h
@@ -196,7 +227,8 @@ def rkmk4_step(field: GroupField, t: float, Xs: Sequence[np.ndarray], z: np.ndar
 def cf4_step(field: GroupField, t: float, Xs: Sequence[np.ndarray], z: np.ndarray,
              dt: float, groups: Sequence[GroupLike]) -> Tuple[Tuple[np.ndarray, ...],
                                                               np.ndarray]:
-    """Advance ``(Xs, z)`` from t to t + dt by the commutator-free CF4 method.
+    """
+    Advance ``(Xs, z)`` from t to t + dt by the commutator-free CF4 method.
 
     Same arguments and return value as :func:`rkmk4_step`. Left-trivialised form of
     Celledoni-Marthinsen-Owren's 4th-order method (F_i = xi at stage i)::
@@ -235,7 +267,8 @@ def cf4_step(field: GroupField, t: float, Xs: Sequence[np.ndarray], z: np.ndarra
 
 
 def _so3_coeffs(v: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return (theta^2, sin(theta)/theta, (1 - cos theta)/theta^2), each (...), for v (..., 3).
+    """
+    Return (theta^2, sin(theta)/theta, (1 - cos theta)/theta^2), each (...), for v (..., 3).
 
     Both coefficients come from q = sin(theta/2)/(theta/2) (exactly 1 in floating point for
     theta below ~1e-8), so there is no cancellation and no branch near theta = 0.
@@ -284,7 +317,8 @@ def _so3_kernels(r: np.ndarray) -> tuple:
 
 
 def so3_exp(v: np.ndarray) -> np.ndarray:
-    """Return exp(hat(v)) in SO(3) by Rodrigues' formula; (..., 3) -> (..., 3, 3).
+    """
+    Return exp(hat(v)) in SO(3) by Rodrigues' formula; (..., 3) -> (..., 3, 3).
 
     Unchecked kernel of the SO(3) fast path (``lie.so3.exp`` is the public one); the
     coefficients sin(t)/t and (1 - cos t)/t^2 are exact to round-off down to t = 0.
@@ -296,21 +330,30 @@ def so3_exp(v: np.ndarray) -> np.ndarray:
 
 def so3_rkmk4_step(field: SO3Field, t: float, R: np.ndarray, z: np.ndarray,
                    dt: float) -> Tuple[np.ndarray, np.ndarray]:
-    """Advance ``(R, z)`` from t to t + dt by RKMK4 on SO(3)^K x R^p (fast path).
-
-    Args:
-        field: ``field(t, R, z) -> (omega, zdot)`` with omega (..., K, 3) the body angular
-            velocities, dR_j/dt = R_j hat(omega_j), and zdot (..., p).
-        t: current time.
-        R: K stacked rotations, shape (..., K, 3, 3).
-        z: Euclidean state (..., p); p may be 0.
-        dt: step size.
-
-    Returns:
-        ``(R_new, z_new)``, shapes (..., K, 3, 3) and (..., p).
+    """
+    Advance ``(R, z)`` from t to t + dt by RKMK4 on SO(3)^K x R^p (fast path).
 
     Equal (to round-off) to :func:`rkmk4_step` with K SO(3) factors. Cost: 4 field
     evaluations, 4 Rodrigues exponentials and 4 batched 3x3 products per step.
+
+    Parameters
+    ----------
+    field
+        ``field(t, R, z) -> (omega, zdot)`` with omega (..., K, 3) the body angular
+        velocities, dR_j/dt = R_j hat(omega_j), and zdot (..., p).
+    t
+        Current time.
+    R
+        K stacked rotations, shape (..., K, 3, 3).
+    z
+        Euclidean state (..., p); p may be 0.
+    dt
+        Step size.
+
+    Returns
+    -------
+    ``(R_new, z_new)``, shapes (..., K, 3, 3) and (..., p).
+
     """
     exp_k, dexp_k = _so3_kernels(R)
     h = float(dt)
@@ -335,7 +378,8 @@ def so3_rkmk4_step(field: SO3Field, t: float, R: np.ndarray, z: np.ndarray,
 
 def so3_cf4_step(field: SO3Field, t: float, R: np.ndarray, z: np.ndarray,
                  dt: float) -> Tuple[np.ndarray, np.ndarray]:
-    """Advance ``(R, z)`` from t to t + dt by CF4 on SO(3)^K x R^p (fast path).
+    """
+    Advance ``(R, z)`` from t to t + dt by CF4 on SO(3)^K x R^p (fast path).
 
     Same arguments and return value as :func:`so3_rkmk4_step`; same scheme as
     :func:`cf4_step` (4 field evaluations, 5 exponentials and 5 products per step).
@@ -363,9 +407,11 @@ GENERIC_STEPS = {'rkmk4': rkmk4_step, 'cf4': cf4_step}
 SO3_STEPS = {'rkmk4': so3_rkmk4_step, 'cf4': so3_cf4_step}
 
 
-def integrate(step: Callable, field: Callable, t0: float, X, z: np.ndarray, dt: float,
-              n_steps: int) -> tuple:
-    """Apply ``step(field, t, X, z, dt)`` ``n_steps`` times from t0; return final (X, z).
+def integrate(step: Callable, field: Callable, t0: float,
+              X: Union[np.ndarray, Tuple[np.ndarray, ...]], z: np.ndarray, dt: float,
+              n_steps: int) -> Tuple[Union[np.ndarray, Tuple[np.ndarray, ...]], np.ndarray]:
+    """
+    Apply ``step(field, t, X, z, dt)`` ``n_steps`` times from t0; return final (X, z).
 
     ``step`` is an SO(3) fast-path step (X the stacked rotations (..., K, 3, 3)) or a
     generic step with its groups bound, e.g. ``functools.partial(rkmk4_step,

@@ -1,4 +1,5 @@
-"""Plants of the paper: the kinematic plant X' = X U and the rigid body on SO(3).
+"""
+Plants of the paper: the kinematic plant X' = X U and the rigid body on SO(3).
 
 * Kinematic plant (paper eq. (System)): dX/dt = X mrp(u), u the body-velocity input, on any
   matrix group. :func:`kinematic_plant_field` builds its vector field for the generic
@@ -21,7 +22,7 @@ from typing import Callable, Tuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .integrators import GroupField, GroupLike, SO3_STEPS
+from .integrators import DEFAULT_METHOD, GroupField, GroupLike, SO3_STEPS
 
 __all__ = [
     'RigidBody',
@@ -46,19 +47,25 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class RigidBody:
-    """A rigid body with inertia matrix J (body frame), validated and with J^-1 precomputed.
+    """
+    A rigid body with inertia matrix J (body frame), validated and with J^-1 precomputed.
 
-    Args:
-        J: inertia, a symmetric positive definite (3, 3) matrix or its 3 diagonal entries
-            (3,). Stored as a read-only float64 (3, 3) array.
+    Parameters
+    ----------
+    J
+        Inertia, a symmetric positive definite (3, 3) matrix or its 3 diagonal entries
+        (3,). Stored as a read-only float64 (3, 3) array.
 
-    Attributes:
-        J: (3, 3) inertia matrix.
-        J_inv: (3, 3) its inverse (read-only).
+    Attributes
+    ----------
+    J: (3, 3) inertia matrix.
+    J_inv: (3, 3) its inverse (read-only).
 
-    Raises:
-        ValueError: naming ``inertia J`` and what is wrong (shape, NaN/Inf, asymmetry, or
-            ``inertia J: must be symmetric positive definite, eigenvalues [...]``).
+    Raises
+    ------
+    ValueError: naming ``inertia J`` and what is wrong (shape, NaN/Inf, asymmetry, or
+        ``inertia J: must be symmetric positive definite, eigenvalues [...]``).
+
     """
 
     J: np.ndarray
@@ -103,21 +110,30 @@ class RigidBody:
 
 def rigid_body_field(R: np.ndarray, omega: np.ndarray, torque: np.ndarray, J: np.ndarray,
                      J_inv: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Return (Omega, dOmega/dt) of the rigid body, paper eqs. (SO3system), (SO3systemDynamic).
+    """
+    Return (Omega, dOmega/dt) of the rigid body, paper eqs. (SO3system), (SO3systemDynamic).
 
     dR/dt = R hat(Omega) (so the left-trivialised velocity of R is Omega itself) and
     dOmega/dt = J^-1 (-Omega ^ J Omega + Gamma).
 
-    Args:
-        R: attitude (..., 3, 3); unused (the body dynamics do not depend on R) but part of
-            the signature so that the field reads as f(R, Omega, Gamma).
-        omega: body angular velocity Omega (..., 3).
-        torque: body torque Gamma (..., 3), broadcastable against omega.
-        J: inertia (3, 3), symmetric.
-        J_inv: its inverse (3, 3), symmetric.
+    Parameters
+    ----------
+    R
+        Attitude (..., 3, 3); unused (the body dynamics do not depend on R) but part of
+        the signature so that the field reads as f(R, Omega, Gamma).
+    omega
+        Body angular velocity Omega (..., 3).
+    torque
+        Body torque Gamma (..., 3), broadcastable against omega.
+    J
+        Inertia (3, 3), symmetric.
+    J_inv
+        Its inverse (3, 3), symmetric.
 
-    Returns:
-        ``(omega, omega_dot)``, both (..., 3).
+    Returns
+    -------
+    ``(omega, omega_dot)``, both (..., 3).
+
     """
     del R
     jw = omega @ J
@@ -131,7 +147,8 @@ def rigid_body_energy(omega: ArrayLike, body: RigidBody) -> np.ndarray:
 
 
 def rigid_body_momentum(R: ArrayLike, omega: ArrayLike, body: RigidBody) -> np.ndarray:
-    """Return the spatial angular momentum R J Omega; (..., 3, 3), (..., 3) -> (..., 3).
+    """
+    Return the spatial angular momentum R J Omega; (..., 3, 3), (..., 3) -> (..., 3).
 
     Constant along torque-free motion.
     """
@@ -141,14 +158,19 @@ def rigid_body_momentum(R: ArrayLike, omega: ArrayLike, body: RigidBody) -> np.n
 
 
 def kinematic_plant_field(velocity: Callable[[float, np.ndarray], np.ndarray]) -> GroupField:
-    """Return the generic-integrator field of the kinematic plant dX/dt = X mrp(u(t, X)).
+    """
+    Return the generic-integrator field of the kinematic plant dX/dt = X mrp(u(t, X)).
 
-    Args:
-        velocity: ``velocity(t, X) -> u``, X (..., n, n), u (..., k) the body velocity.
+    Parameters
+    ----------
+    velocity
+        ``velocity(t, X) -> u``, X (..., n, n), u (..., k) the body velocity.
 
-    Returns:
-        ``field(t, (X,), z) -> ((u,), zeros_like(z))`` for :func:`rkmk4_step` /
-        :func:`cf4_step` with ``groups=(group,)`` (z is unused, typically shape (..., 0)).
+    Returns
+    -------
+    ``field(t, (X,), z) -> ((u,), zeros_like(z))`` for :func:`rkmk4_step` /
+    :func:`cf4_step` with ``groups=(group,)`` (z is unused, typically shape (..., 0)).
+
     """
     def field(t: float, xs: Tuple[np.ndarray, ...],
               z: np.ndarray) -> Tuple[Tuple[np.ndarray], np.ndarray]:
@@ -179,16 +201,24 @@ def _check_trailing(a: ArrayLike, trailing: Tuple[int, ...], name: str) -> np.nd
 
 
 def step_kinematic(X: ArrayLike, xi: ArrayLike, dt: float, group: GroupLike) -> np.ndarray:
-    """Advance dX/dt = X mrp(xi) exactly over dt for a held body velocity: X exp(dt xi).
+    """
+    Advance dX/dt = X mrp(xi) exactly over dt for a held body velocity: X exp(dt xi).
 
-    Args:
-        X: group element (..., n, n).
-        xi: body velocity (..., k), held constant over the step (zero-order hold).
-        dt: step size (> 0).
-        group: the group (``MatrixLieGroup``; needs ``exp``).
+    Parameters
+    ----------
+    X
+        Group element (..., n, n).
+    xi
+        Body velocity (..., k), held constant over the step (zero-order hold).
+    dt
+        Step size (> 0).
+    group
+        The group (``MatrixLieGroup``; needs ``exp``).
 
-    Returns:
-        X exp(dt xi), shape (..., n, n) (broadcast batch of X and xi).
+    Returns
+    -------
+    X exp(dt xi), shape (..., n, n) (broadcast batch of X and xi).
+
     """
     h = _check_dt(dt)
     x = np.asarray(X, dtype=np.float64)
@@ -204,24 +234,35 @@ def step_kinematic(X: ArrayLike, xi: ArrayLike, dt: float, group: GroupLike) -> 
 
 def step_rigid_body(R: ArrayLike, omega: ArrayLike, torque: ArrayLike, dt: float,
                     body: RigidBody, substeps: int = 1,
-                    method: str = 'rkmk4') -> Tuple[np.ndarray, np.ndarray]:
-    """Advance the rigid body over dt with the torque held constant (zero-order hold).
+                    method: str = DEFAULT_METHOD) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Advance the rigid body over dt with the torque held constant (zero-order hold).
 
     Integrates dR/dt = R hat(Omega), J dOmega/dt = -Omega ^ J Omega + Gamma with ``substeps``
     equal steps of the SO(3) fast-path integrator (RKMK4 by default, ``method='cf4'`` for
     the commutator-free one). R stays in SO(3) to round-off.
 
-    Args:
-        R: attitude (..., 3, 3).
-        omega: body angular velocity (..., 3).
-        torque: body torque Gamma (..., 3), broadcastable against omega; held over dt.
-        dt: sampling period (> 0).
-        body: the :class:`RigidBody`.
-        substeps: number of integrator steps of size dt / substeps (>= 1).
-        method: ``'rkmk4'`` or ``'cf4'``.
+    Parameters
+    ----------
+    R
+        Attitude (..., 3, 3).
+    omega
+        Body angular velocity (..., 3).
+    torque
+        Body torque Gamma (..., 3), broadcastable against omega; held over dt.
+    dt
+        Sampling period (> 0).
+    body
+        The :class:`RigidBody`.
+    substeps
+        Number of integrator steps of size dt / substeps (>= 1).
+    method
+        ``'rkmk4'`` or ``'cf4'``.
 
-    Returns:
-        ``(R_new, omega_new)``, shapes (..., 3, 3) and (..., 3) (common batch shape).
+    Returns
+    -------
+    ``(R_new, omega_new)``, shapes (..., 3, 3) and (..., 3) (common batch shape).
+
     """
     h = _check_dt(dt)
     n = int(substeps) if isinstance(substeps, (int, np.integer)) else -1
@@ -235,7 +276,12 @@ def step_rigid_body(R: ArrayLike, omega: ArrayLike, torque: ArrayLike, dt: float
     r = _check_trailing(R, (3, 3), 'R')
     w = _check_trailing(omega, (3,), 'omega')
     g = _check_trailing(torque, (3,), 'torque')
-    batch = np.broadcast_shapes(r.shape[:-2], w.shape[:-1], g.shape[:-1])
+    try:
+        batch = np.broadcast_shapes(r.shape[:-2], w.shape[:-1], g.shape[:-1])
+    except ValueError:
+        raise ValueError(
+            f'R, omega, torque: batch shapes {r.shape[:-2]}, {w.shape[:-1]}, {g.shape[:-1]} '
+            'do not broadcast') from None
     r = np.broadcast_to(r, batch + (3, 3))[..., None, :, :]
     w = np.broadcast_to(w, batch + (3,))
     j, j_inv = body.J, body.J_inv
