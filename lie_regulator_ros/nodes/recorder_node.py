@@ -17,20 +17,32 @@ queue. The offered profiles and the type hash (RIHS01) of the publishers are sto
 topic. Log time = the message's ``received_timestamp`` (or the node clock with
 ``use_sim_time``), publish time = its ``source_timestamp``.
 
+Nothing is lost on the recorder's side: each callback also takes up to ``drain_batch`` more
+queued messages (far fewer executor round trips), the reader history is keep_all, and
+:func:`configure_fastdds_reader_limits` (called by :func:`main`; call it before
+``rclpy.init`` when embedding :class:`Recorder` in another process) lifts Fast DDS's default
+cap of 5000 unread samples per reader, beyond which even reliable keep_all readers drop data.
+(A publisher's own keep_last history can still overwrite samples not yet acknowledged.)
+
 Types without Python bindings cannot be subscribed to and are skipped with a warning; types
 without an installed ``.msg`` are recorded with an empty schema (as rosbag2 does).
-SIGINT/SIGTERM close the bag (summary, indexes, ``metadata.yaml``); after ``kill -9`` run
-``lie-regulator bag-recover BAG``.
+SIGINT/SIGTERM close the bag after taking what was already delivered (summary, indexes,
+``metadata.yaml``); after ``kill -9`` the chunks flushed every ``flush_period`` seconds are
+readable and ``lie-regulator bag-recover BAG`` rebuilds the summary and ``metadata.yaml``.
 """
 
 import argparse
 import datetime
+import inspect
+import os
 import re
 import signal
 import sys
+import tempfile
 import threading
+import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, MutableMapping, Optional, Sequence
 
 from lie_regulator_ros.bag import qos as qos_mod
 from lie_regulator_ros.bag.metadata import BagMetadata
@@ -51,6 +63,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 NODE_NAME = 'recorder'
@@ -58,6 +71,60 @@ ALWAYS_RECORDED = ('/clock', '/diagnostics')
 DEFAULT_EXCLUDE = ['/rosout', '/parameter_events']
 MAX_HISTORY_DEPTH = 100000
 _TOPIC_RE = re.compile(r'^/[A-Za-z0-9_~{}/]*$')
+
+
+FASTDDS_PROFILES_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+READER_MAX_SAMPLES = 1_000_000
+_FASTDDS_PROFILE = f"""<?xml version="1.0" encoding="UTF-8" ?>
+<!-- Written by lie_regulator_ros recorder_node: Fast DDS readers keep up to
+     {READER_MAX_SAMPLES} unread samples instead of the default 5000, so that a burst the
+     recorder cannot take at once is queued, not dropped. -->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <data_reader profile_name="lie_regulator_recorder_reader" is_default_profile="true">
+      <topic>
+        <resourceLimitsQos>
+          <max_samples>{READER_MAX_SAMPLES}</max_samples>
+          <max_samples_per_instance>{READER_MAX_SAMPLES}</max_samples_per_instance>
+          <allocated_samples>100</allocated_samples>
+        </resourceLimitsQos>
+      </topic>
+    </data_reader>
+  </profiles>
+</dds>
+"""
+
+
+def configure_fastdds_reader_limits(environ: Optional[MutableMapping[str, str]] = None
+                                    ) -> Optional[str]:
+    """
+    Raise Fast DDS's reader sample limit (default 5000) for this process, before rclpy.init.
+
+    Fast DDS drops samples beyond ``max_samples`` (5000 by default) even for reliable keep_all
+    readers, so a recorder that falls behind by more than 5000 messages on a topic would lose
+    data. This writes a Fast DDS XML profile whose default data reader allows
+    :data:`READER_MAX_SAMPLES` and points ``FASTRTPS_DEFAULT_PROFILES_FILE`` at it. It must
+    run before the first rclpy context of the process is initialised; it does nothing if a
+    profiles file is already configured or another RMW is selected.
+
+    :param environ: environment to update (default ``os.environ``).
+    :returns: the profile path it set, or None if it left the environment alone.
+    """
+    environ = os.environ if environ is None else environ
+    if environ.get(FASTDDS_PROFILES_ENV) or environ.get('FASTDDS_DEFAULT_PROFILES_FILE'):
+        return None
+    if 'fastrtps' not in environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp'):
+        return None
+    path = Path(tempfile.gettempdir()) / f'lie_regulator_ros_recorder_fastdds_{os.getuid()}.xml'
+    try:
+        if not path.is_file() or path.read_text() != _FASTDDS_PROFILE:
+            tmp = path.with_name(f'{path.name}.{os.getpid()}.tmp')
+            tmp.write_text(_FASTDDS_PROFILE)
+            os.replace(tmp, path)
+    except OSError:
+        return None
+    environ[FASTDDS_PROFILES_ENV] = str(path)
+    return str(path)
 
 
 class RecorderConfigError(ValueError):
@@ -107,6 +174,11 @@ PARAMETERS: Dict[str, Any] = {
         'in [0.05, 60].',
         ParameterType.PARAMETER_DOUBLE,
         floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)])),
+    'drain_batch': (256, _descriptor(
+        'Extra queued messages taken per subscription callback, in [0, 100000] '
+        '(0: one message per callback).',
+        ParameterType.PARAMETER_INTEGER,
+        integer_range=[IntegerRange(from_value=0, to_value=MAX_HISTORY_DEPTH)])),
     'history_depth': (0, _descriptor(
         f'Subscription history depth; 0 = keep_all (never drop). In [0, {MAX_HISTORY_DEPTH}].',
         ParameterType.PARAMETER_INTEGER,
@@ -128,6 +200,25 @@ def _topic_is_hidden(name: str) -> bool:
     return any(token.startswith('_') for token in name.split('/') if token)
 
 
+class _MessageInfoCallback:
+    """
+    A ``(msg, info)`` subscription callback that also accepts one ``(msg, info)`` tuple.
+
+    rclpy picks the with-message-info call form from the callback's two-parameter signature;
+    the SingleThreadedExecutor then calls ``callback(msg, info)`` while rclpy 7.1's
+    EventsExecutor calls ``callback((msg, info))``. Both work with this wrapper.
+    """
+
+    def __init__(self, callback: Callable[[bytes, Dict[str, Any]], None]) -> None:
+        self._callback = callback
+        self.__signature__ = inspect.signature(lambda msg, info: None)
+
+    def __call__(self, *args: Any) -> None:
+        if len(args) == 1:
+            args = tuple(args[0])
+        self._callback(*args)
+
+
 class Recorder(Node):
     """
     The recorder node; also the in-process API (one executor with other nodes).
@@ -146,7 +237,8 @@ class Recorder(Node):
                  exclude_topics: Optional[Sequence[str]] = None,
                  poll_period: Optional[float] = None, chunk_size: Optional[int] = None,
                  compression: Optional[str] = None, flush_period: Optional[float] = None,
-                 history_depth: Optional[int] = None, node_name: str = NODE_NAME,
+                 history_depth: Optional[int] = None, drain_batch: Optional[int] = None,
+                 node_name: str = NODE_NAME,
                  namespace: Optional[str] = None, context: Optional[Context] = None,
                  parameter_overrides: Optional[List[Parameter]] = None,
                  cli_args: Optional[List[str]] = None) -> None:
@@ -159,7 +251,7 @@ class Recorder(Node):
         given = {'bag_path': bag_path, 'topics': topics, 'exclude_topics': exclude_topics,
                  'poll_period': poll_period, 'chunk_size': chunk_size,
                  'compression': compression, 'flush_period': flush_period,
-                 'history_depth': history_depth}
+                 'history_depth': history_depth, 'drain_batch': drain_batch}
         overrides = list(parameter_overrides or [])
         for name, value in given.items():
             if value is not None:
@@ -173,7 +265,6 @@ class Recorder(Node):
         self._lock = threading.Lock()
         self._writer: Optional[BagWriter] = None
         self._subs: Dict[str, Any] = {}
-        self._offers: Dict[str, List[Dict[str, Any]]] = {}
         self._warned: set = set()
         self._dropped = 0
         try:
@@ -223,7 +314,8 @@ class Recorder(Node):
                 f"(allowed: {', '.join(sorted(COMPRESSIONS))})")
         checks = (('poll_period', 0.01, 60.0), ('flush_period', 0.05, 60.0),
                   ('chunk_size', MIN_CHUNK_SIZE, MAX_CHUNK_SIZE),
-                  ('history_depth', 0, MAX_HISTORY_DEPTH))
+                  ('history_depth', 0, MAX_HISTORY_DEPTH),
+                  ('drain_batch', 0, MAX_HISTORY_DEPTH))
         for name, low, high in checks:
             if not low <= values[name] <= high:
                 raise RecorderConfigError(
@@ -313,15 +405,14 @@ class Recorder(Node):
             msg_cls, name, self._make_callback(name), qos_mod.profile_to_rclpy(request),
             raw=True)
         self._subs[name] = subscription
-        self._offers[name] = offers
         self.get_logger().info(f"Subscribed to topic '{name}'")
 
     def _check_new_offers(self, name: str) -> None:
         sub = self._subs[name]
-        if sub.qos_profile.reliability != rclpy.qos.ReliabilityPolicy.RELIABLE:
+        if sub.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
             return
         for endpoint in self.get_publishers_info_by_topic(name):
-            if endpoint.qos_profile.reliability != rclpy.qos.ReliabilityPolicy.RELIABLE:
+            if endpoint.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
                 self._warn_once(f'newqos:{name}', f"a new best-effort publisher on '{name}' "
                                 'is incompatible with the reliable subscription; its '
                                 'messages are not recorded')
@@ -329,18 +420,36 @@ class Recorder(Node):
     def _make_callback(self, topic: str):
         writer = self._writer
         use_clock = self.get_parameter('use_sim_time').value
+        batch = self._config['drain_batch']
 
-        def callback(data: bytes, info: Dict[str, Any]) -> None:
+        def record(data: bytes, info: Dict[str, Any]) -> None:
             received = info.get('received_timestamp') or 0
             if use_clock or received <= 0:
                 received = self.get_clock().now().nanoseconds
             source = info.get('source_timestamp') or received
+            writer.write(topic, data, received, source)
+
+        def callback(data: bytes, info: Dict[str, Any]) -> None:
             try:
-                writer.write(topic, data, received, source)
+                record(data, info)
+                # Take what else is queued now, without a trip through the executor per
+                # message (rclpy's wait-set rebuild dominates the cost per message).
+                sub = self._subs.get(topic)
+                for _ in range(batch):
+                    if sub is None:
+                        break
+                    try:
+                        with sub.handle:
+                            taken = sub.handle.take_message(sub.msg_type, True)
+                    except Exception:  # noqa: B902 - e.g. InvalidHandle once destroyed
+                        break
+                    if taken is None:
+                        break
+                    record(taken[0], taken[1])
             except ValueError:
                 self._dropped += 1  # a message taken after close(): nothing to write to
 
-        return callback
+        return _MessageInfoCallback(callback)
 
     def _maybe_flush(self) -> None:
         if self._writer is not None:
@@ -402,6 +511,17 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _drain(executor: SingleThreadedExecutor, recorder: Recorder, quiet: float = 0.1,
+           limit: float = 2.0) -> None:
+    """Take the messages already delivered: spin until ``quiet`` s pass without one (<= limit)."""
+    deadline = time.monotonic() + limit
+    last_count, last_change = recorder.message_count, time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - last_change < quiet:
+        executor.spin_once(timeout_sec=0.01)
+        if recorder.message_count != last_count:
+            last_count, last_change = recorder.message_count, time.monotonic()
+
+
 def main(args: Optional[Sequence[str]] = None) -> int:
     """
     Console-script entry point: record until SIGINT/SIGTERM, then close the bag.
@@ -426,6 +546,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     def on_signal(signum: int, _frame: Any) -> None:
         stop.set()
 
+    configure_fastdds_reader_limits()
     context = Context()
     rclpy.init(args=['recorder_node'] + argv[ros_start:], context=context,
                signal_handler_options=SignalHandlerOptions.NO)
@@ -441,6 +562,8 @@ def main(args: Optional[Sequence[str]] = None) -> int:
         executor.add_node(recorder)
         while not stop.is_set() and context.ok():
             executor.spin_once(timeout_sec=0.1)
+        if context.ok():
+            _drain(executor, recorder)
         return 0
     finally:
         if recorder is not None:

@@ -27,7 +27,7 @@ def executor(ros_context):
 
 @pytest.fixture
 def spin_until():
-    """Return ``spin_until(executor, predicate, timeout)``: bounded spin_once loop."""
+    """Return a bounded spin_once loop helper (executor, predicate, timeout) -> bool."""
 
     def _spin_until(ex, predicate: Callable[[], bool], timeout: float = 5.0,
                     step: float = 0.02) -> bool:

@@ -160,3 +160,59 @@ def test_profile_round_trip_to_rclpy():
     assert qos.durability == DurabilityPolicy.TRANSIENT_LOCAL and qos.depth == 5
     back = qos_mod.profile_from_rclpy(qos)
     assert back['reliability'] == 'best_effort' and back['deadline'] == {'sec': 0, 'nsec': 0}
+
+
+def test_bad_types_never_crash(tmp_path, ros_context, executor, spin_until, monkeypatch):
+    from lie_regulator_ros.bag.msgdefs import MessageDefinition
+    from lie_regulator_ros.nodes import recorder_node
+    real_import = recorder_node.import_message_type
+    monkeypatch.setattr(recorder_node, 'import_message_type',
+                        lambda t: None if t == 'std_msgs/msg/String' else real_import(t))
+    monkeypatch.setattr(recorder_node, 'get_message_definition',
+                        lambda t: MessageDefinition(t, '', ''))
+    node = rclpy.create_node('publishers', context=ros_context)
+    no_bindings = node.create_publisher(String, f'{NS}/no_bindings', 10)
+    no_msg_file = node.create_publisher(Float64, f'{NS}/no_msg_file', 10)
+    recorder = Recorder(bag_path=str(tmp_path / 'b'), poll_period=0.05, context=ros_context)
+    executor.add_node(node)
+    executor.add_node(recorder)
+    try:
+        assert spin_until(executor, lambda: recorder.subscribed_topics == [f'{NS}/no_msg_file'])
+        assert spin_until(executor, lambda: no_msg_file.get_subscription_count() == 1)
+        no_bindings.publish(String(data='x'))
+        no_msg_file.publish(Float64(data=2.0))
+        assert spin_until(executor, lambda: recorder.message_count == 1)
+        executor.spin_once(timeout_sec=0.1)
+    finally:
+        recorder.destroy_node()
+        node.destroy_node()
+    reader = BagReader(tmp_path / 'b')
+    assert reader.schema_texts() == {'std_msgs/msg/Float64': ('', '')}
+    assert [m.topic for m in reader.messages()] == [f'{NS}/no_msg_file']
+    with RosbagsReader(tmp_path / 'b') as rosbags_reader:
+        assert [c.msgtype for c in rosbags_reader.connections] == ['std_msgs/msg/Float64']
+
+
+@pytest.mark.parametrize('kind', ['events', 'multi'])
+def test_other_executors(tmp_path, ros_context, spin_until, kind):
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+    executor = (EventsExecutor if kind == 'events' else MultiThreadedExecutor)(
+        context=ros_context)
+    node = rclpy.create_node('publishers', context=ros_context)
+    pub = node.create_publisher(Float64, f'{NS}/f', QoSProfile(depth=500))
+    recorder = Recorder(bag_path=str(tmp_path / 'b'), poll_period=0.05, context=ros_context)
+    executor.add_node(node)
+    executor.add_node(recorder)
+    try:
+        assert spin_until(executor, lambda: pub.get_subscription_count() == 1)
+        for i in range(500):  # the EventsExecutor calls callback((msg, info))
+            pub.publish(Float64(data=float(i)))
+        assert spin_until(executor, lambda: recorder.message_count == 500)
+        recorder.close()
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        recorder.destroy_node()
+        node.destroy_node()
+    values = [m.data for m in BagReader(tmp_path / 'b').messages()]
+    assert values == [serialize_message(Float64(data=float(i))) for i in range(500)]

@@ -71,8 +71,13 @@ class RecorderProcess:
         return ''.join(self.log)
 
 
-def _publish(ros_domain_id, proc, count=N):
-    """Publish ``count`` reliable Float64 once the recorder subscribed; return the bytes."""
+def _publish(ros_domain_id, proc, bag, count=N):
+    """
+    Publish ``count`` reliable Float64 once the recorder subscribed; return the bytes.
+
+    The publisher stays alive until the bag being written (chunks flushed every
+    flush_period) holds them all: a writer destroyed earlier takes its unsent samples along.
+    """
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=ros_domain_id)
     node = rclpy.create_node('proc_publisher', context=context)
@@ -88,30 +93,39 @@ def _publish(ros_domain_id, proc, count=N):
             data = serialize_message(Float64(data=float(i)))
             pub.publish(data)
             sent.append(data)
-            if i % 20 == 19:
-                time.sleep(0.005)
-        # Reliable + keep_all on both sides: wait until the recorder acknowledged everything.
-        assert pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+        seen = _wait_recorded(bag, count)
+        assert seen == count, (seen, proc.output())  # readable while being recorded
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     return sent
 
 
-def _start(tmp_path, ros_env, *params):
+def _wait_recorded(bag, count, timeout=15.0):
+    """Poll the bag being written (chunks flushed every flush_period) until it has ``count``."""
+    deadline = time.monotonic() + timeout
+    seen = -1
+    while time.monotonic() < deadline:
+        seen = sum(1 for m in BagReader(bag).messages([TOPIC]))
+        if seen >= count:
+            return seen
+        time.sleep(0.05)
+    return seen
+
+
+def _start(tmp_path, ros_env):
     bag = tmp_path / 'bag'
     proc = RecorderProcess(ros_env, '-o', str(bag), '--ros-args', '-p', 'poll_period:=0.05',
-                           *params)
+                           '-p', 'flush_period:=0.1')
     assert proc.wait_for('Recording to'), proc.output()
     return bag, proc
 
 
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
-def test_signal_leaves_a_complete_bag(tmp_path, ros_env, ros_domain_id, sig):
+@pytest.mark.parametrize('sig, count', [(signal.SIGINT, N), (signal.SIGTERM, 2000)])
+def test_signal_leaves_a_complete_bag(tmp_path, ros_env, ros_domain_id, sig, count):
     bag, proc = _start(tmp_path, ros_env)
     try:
-        sent = _publish(ros_domain_id, proc)
-        time.sleep(0.3)
+        sent = _publish(ros_domain_id, proc, bag, count)
     finally:
         code = proc.stop(sig)
     assert code == 0, proc.output()
@@ -125,10 +139,9 @@ def test_signal_leaves_a_complete_bag(tmp_path, ros_env, ros_domain_id, sig):
 
 
 def test_kill9_then_bag_recover(tmp_path, ros_env, ros_domain_id, capsys):
-    bag, proc = _start(tmp_path, ros_env, '-p', 'flush_period:=0.1')
+    bag, proc = _start(tmp_path, ros_env)
     try:
-        sent = _publish(ros_domain_id, proc)
-        time.sleep(0.6)  # > flush_period: the last chunk reaches the OS
+        sent = _publish(ros_domain_id, proc, bag)  # waits until flushed chunks hold all N
     finally:
         code = proc.stop(signal.SIGKILL)
     assert code == -signal.SIGKILL
@@ -157,3 +170,51 @@ def test_help_and_bad_parameter(tmp_path, ros_env):
     assert bad.returncode == 2
     assert "parameter 'compression'" in bad.stderr and 'zstd' in bad.stderr
     assert not os.path.exists(tmp_path / 'x')
+
+
+BURST_SCRIPT = """
+import sys
+from lie_regulator_ros.nodes import recorder_node
+if sys.argv[2] == 'raise':
+    recorder_node.configure_fastdds_reader_limits()
+import rclpy
+from rclpy.qos import QoSProfile
+from std_msgs.msg import Float64
+context = rclpy.Context()
+rclpy.init(context=context)
+node = rclpy.create_node('burst', context=context)
+pub = node.create_publisher(Float64, '/burst', QoSProfile(depth=10))
+recorder = recorder_node.Recorder(bag_path=sys.argv[1], context=context)
+executor = rclpy.executors.SingleThreadedExecutor(context=context)
+executor.add_node(recorder)
+while pub.get_subscription_count() < 1:
+    executor.spin_once(timeout_sec=0.05)
+for i in range(8000):  # a burst taken by nobody until it is over
+    pub.publish(Float64(data=float(i)))
+import time
+last, quiet = -1, time.monotonic()
+while time.monotonic() - quiet < 0.3:
+    executor.spin_once(timeout_sec=0.01)
+    if recorder.message_count != last:
+        last, quiet = recorder.message_count, time.monotonic()
+print('recorded', recorder.close().message_count)
+recorder.destroy_node()
+node.destroy_node()
+rclpy.try_shutdown(context=context)
+"""
+
+
+@pytest.mark.parametrize('mode', ['raise', 'default'])
+def test_burst_beyond_fastdds_reader_limit(tmp_path, ros_env, mode):
+    env = dict(ros_env)
+    env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+    done = subprocess.run([sys.executable, '-c', BURST_SCRIPT, str(tmp_path / 'b'), mode],
+                          env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    recorded = int(done.stdout.split('recorded')[-1])
+    # Fast DDS keeps at most 5000 unread samples per reader (its default resource limits,
+    # even reliable keep_all) unless recorder_node's profile raises the limit.
+    if mode == 'raise':
+        assert recorded == 8000
+    else:
+        assert recorded < 8000

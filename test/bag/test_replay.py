@@ -1,15 +1,20 @@
 """Replay: same bytes and counts as recorded, /clock from the log times, rate scaling."""
 
+import argparse
 import threading
 import time
 
 from geometry_msgs.msg import Vector3Stamped
 from lie_regulator_ros.bag import qos as qos_mod
+from lie_regulator_ros.bag.cli import add_subcommands
+from lie_regulator_ros.bag.cli import main as cli_main
 from lie_regulator_ros.bag.replay import BagPlayer
 from lie_regulator_ros.bag.replay import replay
 from lie_regulator_ros.bag.writer import BagWriter
 from lie_regulator_ros.nodes.recorder_node import Recorder
+import pytest
 import rclpy
+from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
@@ -86,8 +91,12 @@ def test_record_then_replay_same_bytes(tmp_path, ros_context, executor, spin_unt
     sink = Sink(sink_node, {f'{NS}/f': Float64, f'{NS}/v': Vector3Stamped})
     player_node = rclpy.create_node('player', context=ros_context)
     player = BagPlayer(player_node, tmp_path / 'rec', rate=4.0)
+    sim_node = rclpy.create_node('sim', context=ros_context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)])
     executor.add_node(sink_node)
     executor.add_node(player_node)
+    executor.add_node(sim_node)
+    start, end = meta.starting_time, meta.starting_time + meta.duration
     try:
         assert player.wait_for_subscribers(5.0, executor=executor)
         assert spin_until(executor, lambda: all(
@@ -95,13 +104,15 @@ def test_record_then_replay_same_bytes(tmp_path, ros_context, executor, spin_unt
         player.run(timeout=10.0, executor=executor)
         assert player.done and player.published == 80
         assert spin_until(executor, lambda: sink.count() == 80)
+        # A use_sim_time node follows the replayed /clock.
+        assert spin_until(executor, lambda: sim_node.get_clock().now().nanoseconds == end)
     finally:
         player.close()
         player_node.destroy_node()
         sink_node.destroy_node()
+        sim_node.destroy_node()
     assert sink.data == sent
     assert sink.clock, 'no /clock received'
-    start, end = meta.starting_time, meta.starting_time + meta.duration
     assert all(start <= c <= end for c in sink.clock)
     assert sink.clock == sorted(sink.clock)
 
@@ -175,3 +186,18 @@ def test_replay_function_own_context(tmp_path, ros_context, ros_domain_id, execu
         sink_node.destroy_node()
     assert result.get('count') == 10
     assert sink.data[f'{NS}/f'] == payloads
+
+
+def test_cli_replay_and_arguments(tmp_path, ros_domain_id, capsys):
+    _synthetic_bag(tmp_path / 'syn', count=5, period_ns=1_000_000)
+    assert cli_main(['replay', str(tmp_path / 'syn'), '--rate', '4', '--wait', '0',
+                     '--topics', f'{NS}/f']) == 0
+    assert 'replayed 5 messages' in capsys.readouterr().out
+    parser = argparse.ArgumentParser()
+    add_subcommands(parser.add_subparsers(dest='command'))
+    args = parser.parse_args(['replay', 'b', '--rate', '2', '--loop'])
+    assert (args.rate, args.loop, args.topics, args.handler.__name__) == (
+        2.0, True, None, 'cmd_replay')
+    for bad in (['replay', 'b', '--rate', '0'], ['bag-recover', 'b', '--compression', 'x']):
+        with pytest.raises(SystemExit):
+            parser.parse_args(bad)
