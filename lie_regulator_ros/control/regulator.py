@@ -22,7 +22,7 @@ import numpy as np
 from .. import lie
 from ..lie.base import MatrixLieGroup
 from . import so3 as so3_laws
-from .exosystem import Exosystem
+from .exosystem import constant_velocity_model, Exosystem
 from .measurements import MeasurementModel
 from .so3_kernel import SO3Kernel
 from .theorem1 import Gains, theorem1_law
@@ -129,6 +129,36 @@ class StepInfo:
     omega_c: Optional[np.ndarray]
     saturated: bool = False
     held: bool = False
+
+
+def feedforward_law(cfg: RegulatorConfig, X: np.ndarray, rate: np.ndarray, y: np.ndarray,
+                    velocity: np.ndarray, acceleration: np.ndarray
+                    ) -> tuple[np.ndarray, Optional[np.ndarray], Optional[np.ndarray]]:
+    """
+    Evaluate the known-reference (feedforward) baseline of an SO(3) law.
+
+    The controller is told the inertial reference velocity Omega_d (`velocity`, (3,)) and its
+    derivative (`acceleration`, (3,)) and uses them where the internal model would use
+    Delta = C delta and Delta' = C delta': Proposition 2 gives
+    Omega^c = R^T Omega_d + (k_p/2) sigma; Proposition 3 gives its torque with
+    Delta = Omega_d, Delta' = Omega_d'.  Nothing is learned (no beta).  X: (3, 3) attitude,
+    rate: (3,) measured body rate, y: (nu, 3) body measurements.  Returns (command (3,),
+    Omega~ or None, Omega^c or None).
+    """
+    if cfg.mode not in ('backstepping', 'kinematic'):
+        raise ValueError(f"feedforward: needs mode 'backstepping' or 'kinematic' (SO(3)), "
+                         f'got {cfg.mode!r}')
+    known = constant_velocity_model(3)           # S = 0, C = I: Delta = delta = Omega_d
+    gains = Gains(cfg.gains.k_p, 0.0, cfg.gains.k_d)
+    velocity = np.asarray(velocity, dtype=float)
+    if cfg.mode == 'kinematic':
+        command, _ = so3_laws.kinematic_law(X, y, velocity, gains, known, cfg.measurements)
+        return command, None, None
+    out = so3_laws.backstepping_law(X, rate, y, velocity, cfg.inertia, gains, known,
+                                    cfg.measurements, law=cfg.law)
+    # With k_i = 0 and S = 0 the law saw Delta' = 0; add the known J R^T Omega_d' term.
+    torque = out.torque + cfg.inertia @ (X.T @ np.asarray(acceleration, dtype=float))
+    return torque, out.rate_error, out.omega_c
 
 
 def _coning_increment(v0: np.ndarray, v1: np.ndarray, dt: float) -> np.ndarray:
@@ -274,3 +304,28 @@ class SampledRegulator:
                              last_rate=use, steps=state.steps + 1)
         zero = np.zeros(self.config.command_dim)
         return zero, next_state, StepInfo(float('nan'), None, None, held=True)
+
+    def step_feedforward(self, state: RegulatorState, y: np.ndarray, rate: np.ndarray,
+                         dt: float, velocity: np.ndarray, acceleration: np.ndarray,
+                         attitude: Optional[np.ndarray] = None
+                         ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
+        """
+        Take one control step of the known-reference baseline (see :func:`feedforward_law`).
+
+        Same as :meth:`step` except that the inertial reference velocity and its derivative
+        are given and the internal model state delta is held (not used, not integrated).
+        """
+        cfg = self.config
+        X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude
+        command, rate_error, omega_c = feedforward_law(cfg, X, rate, y, velocity, acceleration)
+        saturated = False
+        if cfg.command_limit is not None:
+            saturated = bool(np.any(np.abs(command) > cfg.command_limit))
+            command = np.clip(command, -cfg.command_limit, cfg.command_limit)
+        if not np.all(np.isfinite(command)):
+            return self.hold(state, rate, dt)
+        e = cfg.measurements.y_ref - y
+        cost = 0.5 * float(np.einsum('i,ia,ia->', cfg.measurements.weights, e, e))
+        next_state = replace(state, attitude=X, last_rate=np.array(rate, dtype=float),
+                             steps=state.steps + 1)
+        return command, next_state, StepInfo(cost, rate_error, omega_c, saturated=saturated)

@@ -1,0 +1,457 @@
+"""
+Plumbing shared by the loop nodes (exosystem, plant, regulator).
+
+* Parameters: every node declares the shared section '/**' plus its own section of
+  :data:`lie_regulator_ros.config.PARAMETERS`, each with a ParameterDescriptor, and resolves
+  them through :func:`lie_regulator_ros.config.resolve` (the simulator's validation), so a
+  node and the simulator reject the same bad value with the same message.
+* Timing: :class:`StepClock` maps step k to the ROS time t_k = start_time + k dt (integer
+  nanoseconds) and back; in lockstep every message of step k carries the stamp t_k.
+* QoS profiles for lockstep and real-time topics, message helpers, and :func:`run_node`,
+  the ``main()`` of the three executables (``--help`` without ROS, clean SIGINT/SIGTERM).
+"""
+
+import argparse
+import array
+import math
+import signal
+import sys
+import threading
+import time
+from typing import Any, Callable, Optional, Sequence
+
+from builtin_interfaces.msg import Time as TimeMsg
+import numpy as np
+from rcl_interfaces.msg import FloatingPointRange
+from rcl_interfaces.msg import IntegerRange
+from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.context import Context
+from rclpy.exceptions import ParameterException
+from rclpy.executors import Executor
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from .. import config
+
+LOCKSTEP = 'lockstep'
+REALTIME = 'realtime'
+EXECUTORS = ('events', 'single')
+#: Executor used by the executables and the demo (measured faster, see docs/nodes.md).
+DEFAULT_EXECUTOR = 'events'
+#: Parameters that may change at run time (validated by the set-parameters callback).
+RUNTIME_PARAMETERS = frozenset({'k_p', 'k_i', 'k_d', 'diagnostics_period'})
+WORLD_FRAME = 'world'
+BODY_FRAME = 'base_link'
+_DBL_MAX = sys.float_info.max
+_NS = 1_000_000_000
+
+
+class NodeConfigError(ValueError):
+    """A node parameter is invalid; the message names the parameter and the allowed values."""
+
+
+# ------------------------------------------------------------------------------- parameters
+def descriptor(item: config.ParamSpec, read_only: bool) -> ParameterDescriptor:
+    """
+    Build the ParameterDescriptor of one table entry.
+
+    The type is given in the description and enforced by :func:`config.check_value`
+    (dynamic typing, so that '2' is accepted for a double as the simulator does and empty
+    arrays can be given); the range is also set as FloatingPointRange/IntegerRange for
+    scalar numbers, and choices go into the description and additional_constraints.
+    """
+    kind = {'double_array': 'double[]'}.get(item.kind, item.kind)
+    text = f'{item.description} [{kind}; {item.range_text()}; default {item.default!r}]'
+    desc = ParameterDescriptor(name=item.name, description=text, read_only=read_only,
+                               dynamic_typing=True, additional_constraints=item.range_text())
+    if item.kind == 'double' and (item.low > -math.inf or item.high < math.inf):
+        desc.floating_point_range = [FloatingPointRange(
+            from_value=max(item.low, -_DBL_MAX), to_value=min(item.high, _DBL_MAX), step=0.0)]
+    if item.kind == 'integer':
+        desc.integer_range = [IntegerRange(
+            from_value=int(max(item.low, -2**63)), to_value=int(min(item.high, 2**63 - 1)),
+            step=0)]
+    return desc
+
+
+def declare_table_parameters(node: Node, section: str) -> dict[str, Any]:
+    """
+    Declare the '/**' and `section` parameters on `node`; return the resolved values.
+
+    Each value (parameter override or table default) is validated by config.check_value
+    and the whole set by config.resolve; the parameter is then declared with its full
+    descriptor (ranges, read_only) and the normalised value.  Raises NodeConfigError
+    ('section.name: must be ..., got ...') for a bad value.
+    """
+    given: dict[str, Any] = {}
+    items = config.node_parameters(section)
+    for item in items:
+        # Pass 1: read the override (dynamic typing, no range, so nothing is refused here).
+        probe = ParameterDescriptor(name=item.name, dynamic_typing=True)
+        try:
+            value = node.declare_parameter(item.name, None, probe).value
+            node.undeclare_parameter(item.name)
+        except ParameterException as err:
+            raise NodeConfigError(f'{section}.{item.name}: {err}') from None
+        if value is not None:
+            given[item.name] = _plain(value)
+    try:
+        values = config.resolve(section, given)
+    except ValueError as err:
+        raise NodeConfigError(str(err)) from None
+    for item in items:
+        # Pass 2: the validated value with the full descriptor (overrides already applied).
+        desc = descriptor(item, read_only=item.name not in RUNTIME_PARAMETERS)
+        try:
+            node.declare_parameter(item.name, _ros_value(item, values[item.name]), desc,
+                                   ignore_override=True)
+        except ParameterException as err:
+            raise NodeConfigError(f'{section}.{item.name}: {err}') from None
+    return values
+
+
+def _ros_value(item: config.ParamSpec, value: Any) -> Any:
+    """Return a value rclpy can store for `item` (None for an empty array: not set)."""
+    if item.kind == 'double_array':
+        return [float(v) for v in value] or None
+    return value
+
+
+def _plain(value: Any) -> Any:
+    """Return a parameter value with arrays (array.array, tuple) as lists."""
+    if isinstance(value, (list, tuple, array.array)):
+        return list(value)
+    return value
+
+
+def runtime_parameter_check(section: str, accept: Callable[[dict[str, Any]], None]
+                            ) -> Callable[[list[Parameter]], SetParametersResult]:
+    """
+    Return an on-set-parameters callback validating changes through config.check_value.
+
+    `accept(changes)` is called with the normalised values of a valid change; it may raise
+    ValueError to refuse it (e.g. when a builder rejects the combination).
+    """
+    specs = {item.name: item for item in config.node_parameters(section)}
+
+    def callback(params: list[Parameter]) -> SetParametersResult:
+        changes = {}
+        try:
+            for param in params:
+                item = specs.get(param.name)
+                if item is None:
+                    continue  # use_sim_time and other rclpy parameters
+                if param.name not in RUNTIME_PARAMETERS:
+                    raise ValueError(f'{section}.{param.name}: read-only at run time')
+                changes[param.name] = config.check_value(section, item, _plain(param.value))
+            if changes:
+                accept(changes)
+        except ValueError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    return callback
+
+
+# ------------------------------------------------------------------------------------ time
+class StepClock:
+    """Step index <-> ROS time: t_k = start_time + k dt, in integer nanoseconds."""
+
+    def __init__(self, start_time: float, dt: float) -> None:
+        """Build from start_time (s, > 0) and the control period dt (s)."""
+        self.dt = float(dt)
+        self.t0_ns = int(round(start_time * _NS))
+        self.dt_ns = int(round(dt * _NS))
+        if self.dt_ns <= 0:
+            raise NodeConfigError(f'/**.control_period: {dt} s is shorter than 1 ns')
+
+    def ns(self, k: int) -> int:
+        """Return the ROS time of step k in nanoseconds."""
+        return self.t0_ns + k * self.dt_ns
+
+    def stamp(self, k: int) -> TimeMsg:
+        """Return the ROS time of step k as a builtin_interfaces/Time."""
+        return ns_to_stamp(self.ns(k))
+
+    def step_of(self, stamp: TimeMsg) -> Optional[int]:
+        """Return the step index of a stamp, or None if it is not on the step grid."""
+        offset = stamp.sec * _NS + stamp.nanosec - self.t0_ns
+        k, rest = divmod(offset, self.dt_ns)
+        if rest or k < 0:
+            return None
+        return k
+
+    def time_of(self, k: int) -> float:
+        """Return the simulator time k dt (s) of step k (ROS time minus start_time)."""
+        return k * self.dt
+
+
+def ns_to_stamp(ns: int) -> TimeMsg:
+    """Return a builtin_interfaces/Time for integer nanoseconds."""
+    sec, nsec = divmod(int(ns), _NS)
+    return TimeMsg(sec=sec, nanosec=nsec)
+
+
+def stamp_to_ns(stamp: TimeMsg) -> int:
+    """Return integer nanoseconds of a builtin_interfaces/Time."""
+    return stamp.sec * _NS + stamp.nanosec
+
+
+# ------------------------------------------------------------------------------------- QoS
+def lockstep_qos() -> QoSProfile:
+    """Return reliable, keep_last 10, volatile: no step is lost once matched."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def sensor_qos(timing: str) -> QoSProfile:
+    """Return the measurement/reference QoS: lockstep reliable, real-time sensor data."""
+    return lockstep_qos() if timing == LOCKSTEP else qos_profile_sensor_data
+
+
+def command_qos(timing: str) -> QoSProfile:
+    """Return the command QoS: lockstep reliable depth 10, real-time reliable depth 1."""
+    if timing == LOCKSTEP:
+        return lockstep_qos()
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def monitor_qos() -> QoSProfile:
+    """Return the monitoring QoS (internal model, metrics, diagnostics): reliable, 10."""
+    return lockstep_qos()
+
+
+# -------------------------------------------------------------------------------- messages
+def direction_topic(prefix: str, i: int) -> str:
+    """Return the relative topic name of direction i, e.g. 'measurements/direction_0'."""
+    return f'{prefix}/direction_{i}'
+
+
+def matrix_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Return the unit quaternion (x, y, z, w), w >= 0, of a rotation (Shepperd's method)."""
+    m = R
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s
+    norm = math.sqrt(sum(c * c for c in q))
+    sign = -1.0 if q[3] < 0.0 else 1.0
+    return tuple(float(sign * c / norm) for c in q)
+
+
+def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """Return the rotation matrix (3, 3) of a quaternion (x, y, z, w), normalised first."""
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def vector3(msg: Any) -> np.ndarray:
+    """Return a geometry_msgs/Vector3 as a (3,) float array."""
+    return np.array((msg.x, msg.y, msg.z))
+
+
+def set_vector3(msg: Any, v: np.ndarray) -> None:
+    """Write a (3,) array into a geometry_msgs/Vector3 (float64: no rounding)."""
+    msg.x, msg.y, msg.z = float(v[0]), float(v[1]), float(v[2])
+
+
+# ------------------------------------------------------------------------------- throttling
+class Throttle:
+    """At most one event per `period` seconds of wall time (for logs and re-publication)."""
+
+    def __init__(self, period: float) -> None:
+        """Allow the first event immediately."""
+        self.period = period
+        self._last = -math.inf
+
+    def __call__(self) -> bool:
+        """Return True (and restart the period) if an event may happen now."""
+        now = time.monotonic()
+        if now - self._last >= self.period:
+            self._last = now
+            return True
+        return False
+
+
+class RealtimeTicker:
+    """
+    Count control periods of a real-time timer: how many are due and how many were missed.
+
+    ``due(now_ns)`` returns the step index the node should be at; a tick that arrives more
+    than one period late has skipped periods, counted in ``missed``.
+    """
+
+    def __init__(self, dt_ns: int) -> None:
+        """Start at the first call of :meth:`due`."""
+        self.dt_ns = dt_ns
+        self.start_ns: Optional[int] = None
+        self.missed = 0
+        self.ticks = 0
+        self.max_late_s = 0.0
+
+    def due(self, now_ns: int, current: int) -> int:
+        """Return the step that is due at now_ns (>= current), counting missed periods."""
+        if self.start_ns is None:
+            self.start_ns = now_ns
+        self.ticks += 1
+        target = max(current, (now_ns - self.start_ns) // self.dt_ns)
+        if target > current + 1:
+            self.missed += int(target - current - 1)
+        late = (now_ns - self.start_ns - target * self.dt_ns) / _NS
+        self.max_late_s = max(self.max_late_s, late)
+        return int(target)
+
+
+# ------------------------------------------------------------------------------- executors
+def make_executor(context: Context, kind: str = DEFAULT_EXECUTOR) -> Executor:
+    """Return an 'events' (rclpy.experimental.EventsExecutor) or 'single' executor."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        try:
+            sys.stderr.fileno()
+        except (AttributeError, OSError, ValueError):
+            # EventsExecutor() calls faulthandler.enable(), which needs a real stderr file
+            # (not so under pytest's capture): give it the process's stderr meanwhile.
+            saved, sys.stderr = sys.stderr, sys.__stderr__
+            try:
+                return EventsExecutor(context=context)
+            finally:
+                sys.stderr = saved
+        return EventsExecutor(context=context)
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f'executor: must be one of {", ".join(EXECUTORS)}, got {kind!r}')
+
+
+def parameter_help(sections: Sequence[str]) -> str:
+    """Return the text listing the ROS parameters of `sections` for --help."""
+    lines = ['ROS parameters (params-file sections /** and the node name, or -p name:=value):']
+    for section in sections:
+        for item in config.PARAMETERS[section]:
+            lines.append(f'  {item.name} ({section}; {item.range_text()}; default '
+                         f'{item.default!r}): {item.description}')
+    return '\n'.join(lines)
+
+
+def run_node(prog: str, description: str, section: str,
+             factory: Callable[[Context], Node], args: Optional[Sequence[str]] = None) -> int:
+    """
+    Run one node as an executable until SIGINT/SIGTERM; return the exit code.
+
+    `args` are the command-line arguments without the program name (default sys.argv[1:]);
+    everything from ``--ros-args`` on goes to ROS.  ``--help`` prints the usage and the
+    parameters and returns 0 without initialising ROS.  A bad parameter prints
+    '<prog>: error: <section.name: reason>' and returns 2; a clean shutdown returns 0.
+    """
+    argv = list(sys.argv[1:] if args is None else args)
+    ros_start = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=parameter_help((config.SHARED, section)) + '\n\nExample: ' + prog
+        + ' --ros-args --params-file config/paper_so3_backstepping.yaml')
+    parser.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
+                        help=f'rclpy executor (default {DEFAULT_EXECUTOR})')
+    options = parser.parse_args(argv[:ros_start])
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    context = Context()
+    node = None
+    executor = None
+    try:
+        rclpy.init(args=[prog] + argv[ros_start:], context=context,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = factory(context)
+        except NodeConfigError as err:
+            print(f'{prog}: error: {err}', file=sys.stderr)
+            return 2
+        executor = make_executor(context, options.executor)
+        executor.add_node(node)
+        while not stop.is_set() and context.ok():
+            executor.spin_once(timeout_sec=0.1)
+        return 0
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+# ------------------------------------------------------------------------------- base node
+class LoopNode(Node):
+    """
+    Base of the loop nodes: parameters from the table, SO(3) check, timing and step clock.
+
+    Subclasses set SECTION (their params-file section, also their default node name) and
+    implement :meth:`setup` (all publishers, subscriptions and timers).  A bad parameter
+    raises NodeConfigError from the constructor, after destroying the half-built node.
+    In lockstep, nodes with SIM_TIME set use_sim_time (the plant owns /clock).
+    """
+
+    SECTION = ''
+    SIM_TIME = True
+
+    def __init__(self, node_name: Optional[str] = None, *, context: Optional[Context] = None,
+                 namespace: Optional[str] = None, cli_args: Optional[list[str]] = None,
+                 parameter_overrides: Optional[list[Parameter]] = None) -> None:
+        """Create the node, declare and validate its parameters, then call setup()."""
+        super().__init__(node_name or self.SECTION, context=context, namespace=namespace,
+                         cli_args=cli_args, parameter_overrides=parameter_overrides)
+        try:
+            self.values = declare_table_parameters(self, self.SECTION)
+            group = self.values['group']
+            if group != 'SO3':
+                raise NodeConfigError(
+                    f"{self.SECTION}.group: the ROS nodes support group SO3 only, got "
+                    f"'{group}' (SE2, SE3, SL3 run in the simulator: lie-regulator simulate)")
+            self.timing = self.values['timing']
+            self.steps = StepClock(self.values['start_time'], self.values['control_period'])
+            if self.timing == LOCKSTEP:
+                self.set_parameters([Parameter('use_sim_time', value=self.SIM_TIME)])
+            self.setup()
+        except NodeConfigError:
+            super().destroy_node()
+            raise
+        except ValueError as err:   # builders: 'section.name: ...'
+            super().destroy_node()
+            raise NodeConfigError(str(err)) from None
+        except BaseException:
+            super().destroy_node()
+            raise
+
+    def setup(self) -> None:
+        """Create publishers, subscriptions and timers (subclasses)."""
+        raise NotImplementedError

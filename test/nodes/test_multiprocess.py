@@ -1,0 +1,104 @@
+"""
+The three executables as separate processes, as ``ros2 run`` starts them.
+
+They run the venv's console scripts (``.venv/bin/exosystem_node`` etc., what pip installs
+from setup.py's CONSOLE_SCRIPTS and what ``ros2 run`` executes from ``lib/<package>`` after a
+colcon build; test_colcon_layout checks that install); ``python -m`` is the fallback when
+the scripts are missing.  The wheels' bootstrapper re-executes the interpreter with
+``execve`` (same PID), so SIGINT reaches the node's own handler: each process must exit 0
+after logging its shutdown line.
+
+Horizon 40 s of simulated time (4000 lockstep steps, ~15 s here): the sampled-data loop
+takes tr(I - R_e) from 3.9 to a mean of 0.02 over [30 s, 40 s] (simulator: max 0.054;
+the zero-order hold keeps it from reaching zero, about 4e-3 at 400 s), and the lockstep
+run over three processes must equal the simulator to 1e-9.
+"""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from lie_regulator_ros import config
+from lie_regulator_ros.nodes.common import make_executor, StepClock
+from lie_regulator_ros.nodes.demo import LoopMonitor
+from lie_regulator_ros.sim.closed_loop import simulate
+
+from .conftest import BACKSTEPPING, REPO
+
+EXECUTABLES = ('exosystem_node', 'plant_node', 'regulator_node')
+DURATION = 40.0
+
+
+def _command(exe):
+    script = Path(sys.executable).parent / exe
+    if script.is_file() and os.access(script, os.X_OK):
+        return [str(script)]
+    return [sys.executable, '-m', f'lie_regulator_ros.nodes.{exe}']
+
+
+@pytest.mark.slow
+def test_three_processes_converge_and_exit_cleanly(ros_context, ros_env):
+    steps = StepClock(1.0, 0.01)
+    monitor = LoopMonitor(steps, context=ros_context)
+    executor = make_executor(ros_context)
+    executor.add_node(monitor)
+    n = int(round(DURATION / steps.dt))
+    procs = {}
+    try:
+        for exe in EXECUTABLES:
+            args = _command(exe) + ['--ros-args', '--params-file', str(BACKSTEPPING)]
+            if exe == 'plant_node':
+                # start_delay: the monitor in this process may be discovered last.
+                args += ['-p', f'duration:={DURATION}', '-p', 'start_delay:=2.0']
+            procs[exe] = subprocess.Popen(args, env=ros_env, cwd=REPO,
+                                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                          stderr=subprocess.STDOUT, text=True)
+        start = time.monotonic()
+        first = None
+        while n not in monitor.truth and time.monotonic() - start < 90.0:
+            executor.spin_once(timeout_sec=0.1)
+            if first is None and monitor.truth:
+                first = time.monotonic()
+            dead = [exe for exe, p in procs.items() if p.poll() is not None]
+            assert not dead, {exe: procs[exe].communicate()[0] for exe in dead}
+        assert first is not None, 'no step observed'
+        loop_s = time.monotonic() - first
+        print(f'startup {first - start:.1f} s, {len(monitor.truth)} steps in {loop_s:.1f} s '
+              f'({len(monitor.truth) / loop_s:.0f} steps/s)')
+        assert n in monitor.truth and n in monitor.reference, 'the loop did not finish'
+        # Let the last messages in, then stop everything with SIGINT.
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        for proc in procs.values():
+            proc.send_signal(signal.SIGINT)
+        outputs = {exe: proc.communicate(timeout=30)[0] for exe, proc in procs.items()}
+        for exe, proc in procs.items():
+            assert proc.returncode == 0, (exe, proc.returncode, outputs[exe])
+            assert 'Traceback' not in outputs[exe], outputs[exe]
+        assert 'plant: finished after 4000 steps' in outputs['plant_node']
+        assert 'plant: 4000 steps' in outputs['plant_node']     # logged by destroy_node
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        executor.shutdown(timeout_sec=1.0)
+        monitor.destroy_node()
+
+    ks, err = monitor.attitude_error()
+    assert len(ks) >= 0.99 * (n + 1) and ks[-1] == n
+    sim = simulate(config.load_scenario(BACKSTEPPING), mode='sampled', duration=DURATION)
+    print(f"max |ROS - simulator| of tr(I - R_e): "
+          f"{np.max(np.abs(err - sim.metrics['attitude_error'][ks])):.1e}")
+    np.testing.assert_allclose(err, sim.metrics['attitude_error'][ks], atol=1e-9)
+    t = ks * steps.dt
+    last = t >= DURATION - 10.0
+    assert err[0] > 3.5
+    assert err[last].mean() < 0.05 and err[last].max() < 0.1, (err[last].mean(), err[last].max())
