@@ -83,6 +83,14 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
            'regulator; empty = use vehicle_initial_pose'),
         _p('vehicle_initial_pose', 'double_array', [],
            'initial X(0) of the vehicle as an n x n row-major matrix; empty = identity'),
+        _p('timing', 'string', 'lockstep',
+           'ROS nodes: lockstep (the plant owns /clock and advances one step per command: '
+           'deterministic, as fast as the machine allows) or realtime (every node on its own '
+           'wall timer at control_period)', choices=('lockstep', 'realtime')),
+        _p('start_time', 'double', 1.0,
+           'ROS nodes, lockstep: ROS time (s) of step 0 (> 0: sim time reads 0 until the '
+           'first /clock); simulator time t = ROS time - start_time', low=0.0, low_open=True,
+           high=1e9),
     ),
     'exosystem': (
         _p('harmonic_amplitudes', 'double_array', [1.0, 0.0, 0.0, 0.0, 2.0, 0.0,
@@ -121,6 +129,9 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         _p('feedforward', 'bool', False,
            'baseline: subscribe to the inertial reference velocity and use it instead of '
            'the internal model'),
+        _p('diagnostics_period', 'double', 1.0,
+           'ROS regulator node: period (s of ROS time) of the /diagnostics messages',
+           low=0.0, low_open=True, high=3600.0),
     ),
     'plant': (
         _p('model', 'string', 'auto',
@@ -137,6 +148,16 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         _p('rate_noise_std', 'double', 0.0, 'std of Gaussian gyro noise (rad/s)',
            low=0.0, high=100.0),
         _p('noise_seed', 'integer', 0, 'seed of the measurement noise', low=0, high=2**31 - 1),
+        _p('duration', 'double', 0.0,
+           'ROS plant node: stop after this simulated time (s); 0 = run until shut down',
+           low=0.0, high=1e7),
+        _p('watchdog_period', 'double', 0.5,
+           'ROS plant node, lockstep: wall time (s) without progress after which the current '
+           'step is re-published', low=0.01, high=60.0),
+        _p('start_delay', 'double', 0.5,
+           'ROS plant node, lockstep: wall time (s) the endpoints must stay matched before '
+           'step 0 (lets late subscribers such as recorders match first)', low=0.0,
+           high=600.0),
     ),
     'simulation': (
         _p('duration', 'double', 400.0, 'simulated time (s)', low=0.0, low_open=True,
@@ -283,6 +304,11 @@ def _directions(values: dict, group: MatrixLieGroup) -> np.ndarray:
         raise ValueError(f'/**.reference_directions: expected a multiple of {n} values '
                          f'({group.name} acts on R^{n}), got {len(flat)}')
     return np.asarray(flat, dtype=float).reshape(-1, n)
+
+
+def build_directions(values: dict) -> np.ndarray:
+    """Return the reference vectors y°_i (nu, n) of the shared reference_directions."""
+    return _directions(values, lie.get_group(values['group']))
 
 
 def build_exosystem(values: dict) -> tuple[Exosystem, np.ndarray]:
@@ -444,6 +470,11 @@ def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario file; ValueError naming the offending key otherwise."""
     raw = load_params_file(path)
     values = {s: section_values(raw, s) for s in SECTIONS}
+    return build_scenario(Path(path).stem, values)
+
+
+def build_scenario(name: str, values: dict[str, dict[str, Any]]) -> Scenario:
+    """Build a Scenario from resolved values {section: {name: value}} (all SECTIONS)."""
     exo, X_d0 = build_exosystem(values['exosystem'])
     reg = build_regulator(values['regulator'])
     plant = build_plant(values['plant'], reg.mode)
@@ -456,7 +487,34 @@ def load_scenario(path: str | Path) -> Scenario:
     sim = values['simulation']
     period = values['regulator']['control_period']
     return Scenario(
-        name=Path(path).stem, values=values, group=reg.group, exosystem=exo,
+        name=name, values=values, group=reg.group, exosystem=exo,
         exosystem_initial=X_d0, regulator=reg,
         plant=plant, control_period=period, duration=sim['duration'], sim_mode=sim['mode'],
         sim_dt=sim['dt'] or period, y_ring=reg.measurements.y_ring)
+
+
+def scenario_with(scenario: Scenario, section: str, name: Optional[str] = None,
+                  **overrides: Any) -> Scenario:
+    """
+    Return a copy of `scenario` with parameters of one section replaced, revalidated.
+
+    section: a node section ('regulator', 'plant', ...) or '/**' for a shared parameter
+    (then every section sees the new value).  The values go through the same validation
+    as a scenario file (ValueError 'section.name: ...'); name: the new scenario's name
+    (default: unchanged).  Example: ``scenario_with(s, 'regulator', internal_model='none')``.
+    """
+    if section != SHARED and section not in SECTIONS:
+        raise ValueError(f'{section}: unknown section (known: {SHARED}, {", ".join(SECTIONS)})')
+    values = {s: dict(v) for s, v in scenario.values.items()}
+    if section == SHARED:
+        shared = {item.name for item in PARAMETERS[SHARED]}
+        for key in overrides:
+            if key not in shared:
+                raise ValueError(f'{SHARED}.{key}: unknown shared parameter (known: '
+                                 f'{", ".join(sorted(shared))})')
+        targets: Sequence[str] = SECTIONS
+    else:
+        targets = (section,)
+    for target in targets:
+        values[target] = resolve(target, {**values[target], **overrides})
+    return build_scenario(scenario.name if name is None else name, values)
