@@ -1,20 +1,458 @@
-"""Placeholder until issue 4/5: the `lie-regulator` simulator command, --help only."""
+"""
+The ``lie-regulator`` command: simulator, experiments, ROS demo and bag tools.
+
+Subcommands::
+
+    lie-regulator simulate CONFIG.yaml [--duration S] [--dt S] [--mode continuous|sampled]
+                           [--out DIR] [--record-every K]
+    lie-regulator compare CONFIG.yaml [--duration S] [--dt S] [--mode M] [--out DIR]
+    lie-regulator montecarlo CONFIG.yaml --n N [--duration S] [--seed K] [--out DIR]
+                             [--threshold E] [--weights W1,W2,...] [--no-equilibria]
+    lie-regulator demo [CONFIG.yaml] ...        (ROS 2 nodes; needs rclpy)
+    lie-regulator bag-info | replay | bag-recover ...   (bag tools, when available)
+
+simulate, compare and montecarlo need no ROS.  The ROS parts are imported only when their
+subcommand runs.  Exit codes: 0 success, 1 runtime failure, 2 bad arguments or a bad
+scenario file (the message names the offending key, no traceback).  A progress bar is
+drawn on stderr for runs longer than a couple of seconds when stderr is a terminal (never
+when CI is set).
+"""
 
 import argparse
+import datetime
+import os
+from pathlib import Path
 import sys
+import time
+from typing import Any, Callable, Optional, Sequence
+
+PROG = 'lie-regulator'
+DEFAULT_DEMO_CONFIG = 'config/paper_so3_backstepping.yaml'
+#: Subcommands whose handler is imported only when they run.
+_LAZY_HELP = {'demo': 'run the ROS 2 demo: exosystem, plant and regulator nodes (needs rclpy)'}
 
 
-def main(argv=None):
-    """Parse the command line; the real simulator CLI replaces this module."""
+class UsageError(Exception):
+    """A bad argument or scenario: printed as one line, exit code 2."""
+
+
+# --------------------------------------------------------------------------- helpers
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+    if not (value > 0 and value < float('inf')):
+        raise argparse.ArgumentTypeError(f'{text!r} must be a finite number > 0')
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'{text!r} must be >= 1')
+    return value
+
+
+def _weights(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(',') if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f'{text!r}: expected comma-separated numbers, e.g. 1,0.5') from None
+    if not values or any(not v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f'{text!r}: weights must be > 0')
+    return values
+
+
+def _quiet() -> bool:
+    """Return True when progress output must stay off (not a terminal, or CI)."""
+    ci = os.environ.get('CI', '').strip().lower()
+    if ci not in ('', '0', 'false', 'no'):
+        return True
+    try:
+        return not sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        return True
+
+
+class ProgressBar:
+    """
+    Text progress bar on stderr, drawn only after `delay` seconds and only on a terminal.
+
+    Call the object with the fraction done (0..1); call :meth:`close` at the end.
+    """
+
+    def __init__(self, label: str, delay: float = 2.0, enabled: Optional[bool] = None,
+                 stream: Any = None) -> None:
+        """Start the clock; `enabled` defaults to "stderr is a terminal and CI is unset"."""
+        self.label = label
+        self.delay = delay
+        self.enabled = (not _quiet()) if enabled is None else enabled
+        self.stream = stream or sys.stderr
+        self.start = time.perf_counter()
+        self.drawn = False
+        self._last = -1.0
+
+    def __call__(self, fraction: float) -> None:
+        """Redraw for `fraction` done (throttled to ~10 Hz)."""
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        elapsed = now - self.start
+        if elapsed < self.delay or now - self._last < 0.1:
+            return
+        self._last = now
+        f = min(max(fraction, 0.0), 1.0)
+        width = 30
+        fill = int(round(f * width))
+        eta = elapsed * (1.0 - f) / f if f > 0 else float('nan')
+        self.stream.write(f'\r{self.label} [{"#" * fill}{"." * (width - fill)}] '
+                          f'{100 * f:5.1f}%  {elapsed:6.1f} s  eta {eta:6.1f} s ')
+        self.stream.flush()
+        self.drawn = True
+
+    def close(self) -> None:
+        """Finish the line (at 100 %) if anything was drawn."""
+        if self.drawn:
+            self._last = -1.0
+            self(1.0)
+            self.stream.write('\n')
+            self.stream.flush()
+            self.drawn = False
+
+
+def _load(path: str, weights: Optional[list[float]] = None):
+    """Load a scenario; a bad file or override becomes a UsageError naming the key."""
+    from .config import load_scenario, scenario_with
+    try:
+        scenario = load_scenario(path)
+        if weights is not None:
+            scenario = scenario_with(scenario, 'regulator', direction_weights=weights)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    return scenario
+
+
+def _check_horizon(duration: float, dt: float) -> None:
+    if duration < dt:
+        raise UsageError(f'--duration: {duration:g} s is shorter than one step of {dt:g} s')
+
+
+def _check_assumptions(scenario) -> list:
+    """Print failed assumption checks to stderr once; Assumption 1 failing is an error."""
+    from .sim.report import assumption_reports
+    reports = assumption_reports(scenario)
+    for r in reports:
+        if r.ok:
+            continue
+        if r.name == 'assumption1':
+            raise UsageError(f'{scenario.name}: {r.message}')
+        print(f'{PROG}: warning: {scenario.name}: {r.message}', file=sys.stderr)
+    return reports
+
+
+def _out_dir(out: Optional[str], name: str, kind: str = '') -> Path:
+    if out:
+        path = Path(out)
+    else:
+        stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%dT%H%M%SZ')
+        path = Path('runs') / f'{name}{kind}-{stamp}'
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _attitude_label(scenario) -> Optional[str]:
+    return None if scenario.group.name == 'SO3' else r'$|\log E_r|$'
+
+
+# --------------------------------------------------------------------------- simulate
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Run one scenario; write summary.json, trajectory.npz, metrics.csv and PNG plots."""
+    from .sim.closed_loop import simulate
+    from .sim.plots import plot_errors
+    from .sim.report import format_checkpoints, summary, write_json, write_trajectory
+    scenario = _load(args.config)
+    _check_assumptions(scenario)
+    mode = args.mode or scenario.sim_mode
+    duration = args.duration or scenario.duration
+    _check_horizon(duration, args.dt or (scenario.sim_dt if mode == 'continuous'
+                                         else scenario.control_period))
+    bar = ProgressBar(f'{scenario.name} ({mode})')
+    try:
+        traj = simulate(scenario, duration=duration, dt=args.dt, mode=mode,
+                        record_every=args.record_every, progress=bar)
+    finally:
+        bar.close()
+    out = _out_dir(args.out, scenario.name)
+    info = summary(scenario, traj, duration, config=str(args.config))
+    files = write_trajectory(out, traj)
+    if not args.no_plots:
+        files += plot_errors(traj.t, traj.metrics, out, scenario.name,
+                             title=f'{scenario.name}: {mode}, dt = {traj.dt:g} s',
+                             attitude_label=_attitude_label(scenario))
+    info['files'] = [p.name for p in files] + ['summary.json']
+    write_json(out / 'summary.json', info)
+    print(f'{scenario.name}: {mode}, {duration:g} s at dt = {traj.dt:g} s, '
+          f'wall time {traj.wall_time_s:.1f} s')
+    print(format_checkpoints(info['checkpoints'],
+                             extra={'max last 50 s': info['max_last_50s']},
+                             attitude_header=('tr(I-R_e)' if scenario.group.name == 'SO3'
+                                              else '|log E_r|')))
+    print(f'wrote {out}/summary.json and {", ".join(p.name for p in files)}')
+    return 0
+
+
+# --------------------------------------------------------------------------- compare
+def cmd_compare(args: argparse.Namespace) -> int:
+    """Compare the three internal models on one scenario: table, JSON and a plot."""
+    from .sim.experiments import compare
+    from .sim.plots import plot_compare
+    from .sim.report import format_table, write_json
+    scenario = _load(args.config)
+    _check_assumptions(scenario)
+    if args.duration is not None and args.window >= args.duration:
+        raise UsageError(f'--window: {args.window:g} s must be shorter than the run '
+                         f'({args.duration:g} s)')
+    bar = ProgressBar(f'compare {scenario.name}')
+    try:
+        result = compare(scenario, duration=args.duration, dt=args.dt, mode=args.mode,
+                         progress=bar, window=args.window)
+    finally:
+        bar.close()
+    out = _out_dir(args.out, scenario.name, '-compare')
+    curves = result.pop('curves')
+    steady = {r['label']: r['steady_attitude_error'] for r in result['rows']}
+    png = plot_compare(curves, steady, out / 'compare.png',
+                       f'{scenario.name}: internal models compared ({result["mode"]}, '
+                       f'{result["duration"]:g} s)', window=result['window_s'])
+    w = f'{result["window_s"]:g}'
+    err = 'tr(I-R_e)' if scenario.group.name == 'SO3' else '|log E_r|'
+    table = format_table(result['rows'], [
+        ('steady_attitude_error', f'max {err} last {w} s'),
+        ('steady_rate_error', f'max |Omega~| last {w} s'),
+        ('final_attitude_error', f'final {err}')], ('label', 'regulator'))
+    result['table'] = table
+    result['files'] = ['compare.json', png.name]
+    write_json(out / 'compare.json', result)
+    print(f'{scenario.name}: {result["mode"]}, {result["duration"]:g} s at dt = '
+          f'{result["dt"]:g} s')
+    print(table)
+    print(f'smallest steady-state attitude error: {result["best"]}')
+    print(f'wrote {out}/compare.json and {png.name}')
+    return 0
+
+
+# --------------------------------------------------------------------------- montecarlo
+def cmd_montecarlo(args: argparse.Namespace) -> int:
+    """Monte Carlo over uniform initial attitudes, plus the escape from the equilibria."""
+    from .sim.experiments import equilibrium_escape, montecarlo
+    from .sim.plots import plot_equilibria, plot_settling_histogram
+    from .sim.report import write_json
+    scenario = _load(args.config, args.weights)
+    reports = _check_assumptions(scenario)
+    duration = args.duration or scenario.duration
+    if scenario.sim_mode != 'continuous':
+        print(f'{PROG}: note: montecarlo runs batched in continuous mode (the scenario '
+              f'file says {scenario.sim_mode})', file=sys.stderr)
+    out = _out_dir(args.out, scenario.name, '-montecarlo')
+    bar = ProgressBar(f'montecarlo N={args.n}')
+    try:
+        mc = montecarlo(scenario, args.n, duration, seed=args.seed, threshold=args.threshold,
+                        dt=args.dt, progress=bar)
+    finally:
+        bar.close()
+    report: dict[str, Any] = {'montecarlo': mc.report,
+                              'assumptions': {r.name: r.message for r in reports}}
+    files = [plot_settling_histogram(
+        mc.settling, out / 'settling_histogram.png',
+        f'{scenario.name}: settling times, N = {args.n}, seed {args.seed}',
+        args.threshold, duration, t=mc.t, attitude_error=mc.attitude_error)]
+    r = mc.report
+    print(f'{scenario.name}: N = {r["n"]} uniform initial attitudes (seed {r["seed"]}), '
+          f'{duration:g} s at dt = {r["dt"]:g} s, one batched run, wall time '
+          f'{r["wall_time_s"]:.1f} s')
+    s = r['settling_time_s']
+    print(f'converged (tr(I-R_e) < {args.threshold:g} at the end): {r["n_converged"]}/{r["n"]}'
+          f' = {100 * r["fraction_converged"]:.1f} %')
+    if s['median'] is not None:
+        print(f'settling time: min {s["min"]:.1f} s, median {s["median"]:.1f} s, '
+              f'90 % {s["p90"]:.1f} s, max {s["max"]:.1f} s')
+    if not args.no_equilibria and scenario.group.name == 'SO3':
+        bar = ProgressBar('equilibria')
+        try:
+            eq = equilibrium_escape(scenario, duration, perturbation=args.perturbation,
+                                    per_equilibrium=args.per_equilibrium, seed=args.seed,
+                                    threshold=args.threshold, dt=args.dt, progress=bar)
+        finally:
+            bar.close()
+        report['equilibria'] = eq.report
+        files.append(plot_equilibria(
+            eq.t, eq.distance, eq.attitude_error, eq.labels, out / 'equilibria.png',
+            f'{scenario.name}: starts {args.perturbation:g} rad from the unstable equilibria',
+            eq.report['leave_angle_rad']))
+        print(f'equilibria of Proposition 2 (Y eigenvalues '
+              f'{[round(v, 6) for v in eq.report["Y_eigenvalues"]]}), '
+              f'{args.perturbation:g} rad away, {eq.report["initial_state"]}:')
+        for e in eq.report['equilibria']:
+            tl, fe = e['time_to_leave_s'], e['final_attitude_error']
+            left = (f'left after {tl["min"]:.1f}-{tl["max"]:.1f} s' if tl['min'] is not None
+                    else 'did not leave')
+            print(f'  {e["equilibrium"]}: '
+                  f'{e["n_left"]}/{e["n"]} {left}; final tr(I-R_e) '
+                  f'{fe["min"]:.2e}..{fe["max"]:.2e}, {e["n_converged"]} converged')
+        if 'note' in eq.report:
+            print(f'  note: {eq.report["note"]}')
+    report['files'] = ['montecarlo.json'] + [p.name for p in files]
+    write_json(out / 'montecarlo.json', report)
+    print(f'wrote {out}/montecarlo.json and {", ".join(p.name for p in files)}')
+    return 0
+
+
+# --------------------------------------------------------------------------- demo
+def default_demo_config() -> str:
+    """
+    Path of the default demo scenario (paper_so3_backstepping.yaml).
+
+    Looked up relative to the working directory, then the source tree, then the installed
+    share directory of the package.
+    """
+    name = Path(DEFAULT_DEMO_CONFIG).name
+    candidates = [Path(DEFAULT_DEMO_CONFIG),
+                  Path(__file__).resolve().parents[1] / 'config' / name]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.append(Path(get_package_share_directory('lie_regulator_ros'))
+                          / 'config' / name)
+    except Exception:  # noqa: B902 - ament_index missing or package not installed
+        pass
+    for path in candidates:
+        if path.is_file():
+            return str(path)
+    return DEFAULT_DEMO_CONFIG
+
+
+def run_demo(argv: Sequence[str]) -> int:
+    """Parse the demo's own arguments and run it (imports the ROS demo lazily)."""
+    try:
+        from .nodes import demo
+    except ImportError as err:
+        print(f'{PROG} demo: error: the ROS 2 demo is not available ({err}); it needs '
+              f'rclpy (source a ROS 2 Jazzy setup or install the rclpy wheels)',
+              file=sys.stderr)
+        return 1
     parser = argparse.ArgumentParser(
-        prog='lie-regulator',
-        description='Simulator CLI of lie_regulator_ros (placeholder until issue 4/5).')
-    parser.add_argument('command', nargs='?', help='subcommand, e.g. demo')
-    parser.add_argument('args', nargs='*', help='arguments of the subcommand')
-    parser.parse_args(argv)
-    print('lie-regulator: placeholder, the simulator CLI is not implemented yet '
-          '(issue 4/5)', file=sys.stderr)
-    return 1
+        prog=f'{PROG} demo', description=_LAZY_HELP['demo'] + '.')
+    demo.add_arguments(parser)
+    if not any(a.dest == 'config' for a in parser._actions):
+        parser.add_argument('config', nargs='?', default=default_demo_config(),
+                            metavar='CONFIG',
+                            help=f'scenario file (default {DEFAULT_DEMO_CONFIG})')
+    try:
+        args = parser.parse_args(list(argv))
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else 2
+    return int(demo.run(args) or 0)
+
+
+# --------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    """Build the argument parser (bag subcommands are added when their module imports)."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description='Output regulation on matrix Lie groups (de Marco, Marconi, Hamel, '
+                    'Mahony): simulator, experiments, ROS demo and bag tools.')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+
+    def scenario_args(p: argparse.ArgumentParser, out_help: str) -> None:
+        p.add_argument('config', metavar='CONFIG.yaml', help='scenario file (params-file form)')
+        p.add_argument('--duration', type=_positive_float, metavar='S',
+                       help='simulated time in s (default: the file\'s simulation.duration)')
+        p.add_argument('--dt', type=_positive_float, metavar='S',
+                       help='step in s (default: simulation.dt, or control_period when '
+                            'sampled)')
+        p.add_argument('--out', metavar='DIR', help=out_help)
+
+    p = sub.add_parser('simulate', help='run a scenario, write summary.json, data and plots',
+                       description='Run a scenario and write DIR/summary.json, '
+                                   'DIR/trajectory.npz, DIR/metrics.csv and PNG plots.')
+    scenario_args(p, 'output directory (default runs/<scenario>-<UTC time>)')
+    p.add_argument('--mode', choices=('continuous', 'sampled'),
+                   help='override simulation.mode of the file')
+    p.add_argument('--record-every', type=_positive_int, default=1, metavar='K',
+                   help='keep one sample every K steps (default 1)')
+    p.add_argument('--no-plots', action='store_true', help='skip the PNG plots')
+    p.set_defaults(handler=cmd_simulate)
+
+    p = sub.add_parser('compare', help='no internal model vs constant-velocity PI vs full',
+                       description='Run the scenario with internal_model none (k_I = 0), '
+                                   'constant (S = 0, C = I, ACC15) and full; print a table of '
+                                   'steady-state errors, write compare.json and compare.png.')
+    scenario_args(p, 'output directory (default runs/<scenario>-compare-<UTC time>)')
+    p.add_argument('--mode', choices=('continuous', 'sampled'),
+                   help='override simulation.mode of the file')
+    p.add_argument('--window', type=_positive_float, default=50.0, metavar='S',
+                   help='steady-state window: the last S seconds (default 50)')
+    p.set_defaults(handler=cmd_compare)
+
+    p = sub.add_parser('montecarlo', help='N uniform initial attitudes (batched) and the '
+                                          'unstable equilibria',
+                       description='Run N initial attitudes uniform on SO(3) in one batched '
+                                   'continuous-mode simulation; report the converged fraction '
+                                   'and settling times, then start next to the unstable '
+                                   'equilibria of Proposition 2 and show that they leave.')
+    scenario_args(p, 'output directory (default runs/<scenario>-montecarlo-<UTC time>)')
+    p.add_argument('--n', type=_positive_int, required=True, metavar='N',
+                   help='number of initial attitudes')
+    p.add_argument('--seed', type=int, default=0, metavar='K', help='random seed (default 0)')
+    p.add_argument('--threshold', type=_positive_float, default=1e-3, metavar='E',
+                   help='converged when tr(I - R_e) < E at the end (default 1e-3)')
+    p.add_argument('--weights', type=_weights, metavar='W1,W2',
+                   help='override regulator.direction_weights (e.g. 1,0.5 satisfies '
+                        'Assumption 3 for the paper directions)')
+    p.add_argument('--no-equilibria', action='store_true',
+                   help='skip the unstable-equilibria experiment')
+    p.add_argument('--perturbation', type=_positive_float, default=1e-3, metavar='RAD',
+                   help='distance of the starts from each equilibrium (default 1e-3 rad)')
+    p.add_argument('--per-equilibrium', type=_positive_int, default=4, metavar='K',
+                   help='random perturbation directions per equilibrium (default 4)')
+    p.set_defaults(handler=cmd_montecarlo)
+
+    p = sub.add_parser('demo', help=_LAZY_HELP['demo'], add_help=False,
+                       description=_LAZY_HELP['demo'] + '; see lie-regulator demo --help.')
+    p.add_argument('demo_args', nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+
+    try:
+        from .bag import cli as bag_cli
+    except ImportError:
+        bag_cli = None
+    if bag_cli is not None:
+        bag_cli.add_subcommands(sub)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the command line `argv` (default sys.argv[1:]); return the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == 'demo':
+        return run_demo(argv[1:])
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else 2
+    handler: Callable[[argparse.Namespace], int] = args.handler
+    try:
+        return int(handler(args) or 0)
+    except UsageError as err:
+        print(f'{PROG} {args.command}: error: {err}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'\n{PROG} {args.command}: interrupted', file=sys.stderr)
+        return 130
 
 
 if __name__ == '__main__':

@@ -126,6 +126,9 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
            'positive weight per reference direction; empty = all 1', low=0.0, low_open=True),
         _p('reference_element', 'double_array', [],
            'X_r as an n x n row-major matrix; empty = identity'),
+        _p('command_prediction', 'string', 'linear',
+           'sampled data: linear sends u_k + (u_k - u_(k-1))/2 (compensates the half-period '
+           'delay of the zero-order hold), none sends u_k', choices=('linear', 'none')),
         _p('feedforward', 'bool', False,
            'baseline: subscribe to the inertial reference velocity and use it instead of '
            'the internal model'),
@@ -371,6 +374,7 @@ def build_regulator(values: dict) -> RegulatorConfig:
     return RegulatorConfig(
         mode=mode, gains=Gains(values['k_p'], k_i, values['k_d']), internal_model=exo,
         measurements=meas, group=group, law=values['law'],
+        command_prediction=values['command_prediction'],
         inertia=_inertia('regulator.inertia', values['inertia']))
 
 

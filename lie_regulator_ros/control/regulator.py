@@ -29,6 +29,7 @@ from .theorem1 import Gains, theorem1_law
 
 MODES = ('backstepping', 'kinematic', 'general')
 ATTITUDE_PROPAGATION = ('zoh', 'coning')
+COMMAND_PREDICTION = ('linear', 'none')
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,7 +41,10 @@ class RegulatorConfig:
     'general' (Theorem 1 on `group`, body velocity); law: 'corrected' | 'printed' (backstepping
     only); inertia: (3, 3) the controller's J; attitude_propagation: 'zoh' | 'coning';
     command_limit: optional (k,) per-axis bound (> 0, inf = none) of |command|;
-    anti_windup: skip the internal-model innovation while the command saturates.
+    anti_windup: skip the internal-model innovation while the command saturates;
+    command_prediction: 'linear' sends u_k + (u_k - u_{k-1})/2, the law extrapolated to the
+    middle of the hold period (removes the half-period delay of the zero-order hold to
+    first order; docs/derivations.md), 'none' sends u_k.
     """
 
     mode: str
@@ -53,6 +57,7 @@ class RegulatorConfig:
     attitude_propagation: Optional[str] = None
     command_limit: Optional[np.ndarray] = None
     anti_windup: bool = True
+    command_prediction: str = 'linear'
 
     def __post_init__(self) -> None:
         """Validate the mode/law/group combination and dimensions."""
@@ -83,6 +88,9 @@ class RegulatorConfig:
             raise ValueError(
                 f'attitude_propagation: must be one of {ATTITUDE_PROPAGATION}, got {prop!r}')
         object.__setattr__(self, 'attitude_propagation', prop)
+        if self.command_prediction not in COMMAND_PREDICTION:
+            raise ValueError(f'command_prediction: must be one of {COMMAND_PREDICTION}, '
+                             f'got {self.command_prediction!r}')
         if self.command_limit is not None:
             limit = np.broadcast_to(np.asarray(self.command_limit, dtype=float),
                                     (self.command_dim,)).copy()
@@ -105,6 +113,8 @@ class RegulatorState:
 
     delta: (m,) internal model state; attitude: (n, n) the regulator's estimate of X at the
     last step; last_rate: (k,) measured velocity at the last step (None before the first);
+    last_command: (k,) the law's output at the last step (before prediction and saturation;
+    None before the first and after a hold);
     steps: number of steps taken.
     """
 
@@ -112,6 +122,7 @@ class RegulatorState:
     attitude: np.ndarray
     last_rate: Optional[np.ndarray] = None
     steps: int = 0
+    last_command: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True)
@@ -240,12 +251,11 @@ class SampledRegulator:
             command, delta_dot = theorem1_law(cfg.group, X, y, state.delta, cfg.gains, exo,
                                               cfg.measurements)
             rate_error = omega_c = None
-        saturated = False
-        if cfg.command_limit is not None:
-            saturated = bool(np.any(np.abs(command) > cfg.command_limit))
-            command = np.clip(command, -cfg.command_limit, cfg.command_limit)
-        if not np.all(np.isfinite(command)) or not np.all(np.isfinite(delta_dot)):
+        raw = np.asarray(command, dtype=float)
+        if not np.all(np.isfinite(raw)) or not np.all(np.isfinite(delta_dot)):
             return self.hold(state, rate, dt)
+        out, saturated = self._output(raw.tolist(), state.last_command)
+        command = np.array(out)
         if saturated and cfg.anti_windup:
             delta_next = exo.transition(dt) @ state.delta
         else:
@@ -255,8 +265,22 @@ class SampledRegulator:
         e = cfg.measurements.y_ref - y
         cost = 0.5 * float(np.einsum('i,ia,ia->', cfg.measurements.weights, e, e))
         next_state = replace(state, delta=delta_next, attitude=X,
-                             last_rate=np.array(rate, dtype=float), steps=state.steps + 1)
+                             last_rate=np.array(rate, dtype=float), steps=state.steps + 1,
+                             last_command=raw)
         return command, next_state, StepInfo(cost, rate_error, omega_c, saturated=saturated)
+
+    def _output(self, raw: list, last: Optional[np.ndarray]) -> tuple[list, bool]:
+        """Apply the command prediction and the per-axis saturation to the law's output."""
+        cfg = self.config
+        if cfg.command_prediction == 'linear' and last is not None:
+            out = [1.5 * r - 0.5 * p for r, p in zip(raw, last.tolist())]
+        else:
+            out = raw
+        if cfg.command_limit is None:
+            return out, False
+        lim = cfg.command_limit.tolist()
+        saturated = any(abs(c) > m for c, m in zip(out, lim))
+        return [min(max(c, -m), m) for c, m in zip(out, lim)], saturated
 
     def _kernel_step(self, state: RegulatorState, y: np.ndarray, rate: np.ndarray,
                      dt: float) -> tuple[np.ndarray, RegulatorState, StepInfo]:
@@ -268,21 +292,17 @@ class SampledRegulator:
         R = k.propagate(state.attitude.ravel().tolist(), last, rate_l, dt)
         command, beta, omega_c, rate_error, cost, prod, G = k.law(
             R, np.asarray(y, dtype=float).tolist(), rate_l, state.delta, dt)
-        saturated = False
-        if cfg.command_limit is not None:
-            lim = cfg.command_limit
-            saturated = any(abs(c) > lim[i] for i, c in enumerate(command))
-            command = [min(max(c, -lim[i]), lim[i]) for i, c in enumerate(command)]
         # NaN and Inf propagate into the sum (an overflowing sum also counts as bad).
         if not math.isfinite(sum(command) + sum(beta)):
             return self.hold(state, rate, dt)
+        out, saturated = self._output(command, state.last_command)
         if saturated and cfg.anti_windup:
             delta_next = prod[6:]
         else:
             delta_next = prod[6:] + G @ np.array(beta)
         next_state = RegulatorState(delta_next, np.array(R).reshape(3, 3),
-                                    np.array(rate_l), state.steps + 1)
-        return (np.array(command), next_state,
+                                    np.array(rate_l), state.steps + 1, np.array(command))
+        return (np.array(out), next_state,
                 StepInfo(cost, None if rate_error is None else np.array(rate_error),
                          np.array(omega_c) if rate_error is not None else None,
                          saturated=saturated))
@@ -301,7 +321,7 @@ class SampledRegulator:
         use = np.array(rate, dtype=float) if valid_rate else state.last_rate
         X = state.attitude if use is None else self.propagate_attitude(state, use, dt)
         next_state = replace(state, delta=exo.transition(dt) @ state.delta, attitude=X,
-                             last_rate=use, steps=state.steps + 1)
+                             last_rate=use, steps=state.steps + 1, last_command=None)
         zero = np.zeros(self.config.command_dim)
         return zero, next_state, StepInfo(float('nan'), None, None, held=True)
 
@@ -317,15 +337,14 @@ class SampledRegulator:
         """
         cfg = self.config
         X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude
-        command, rate_error, omega_c = feedforward_law(cfg, X, rate, y, velocity, acceleration)
-        saturated = False
-        if cfg.command_limit is not None:
-            saturated = bool(np.any(np.abs(command) > cfg.command_limit))
-            command = np.clip(command, -cfg.command_limit, cfg.command_limit)
-        if not np.all(np.isfinite(command)):
+        raw, rate_error, omega_c = feedforward_law(cfg, X, rate, y, velocity, acceleration)
+        raw = np.asarray(raw, dtype=float)
+        if not np.all(np.isfinite(raw)):
             return self.hold(state, rate, dt)
+        out, saturated = self._output(raw.tolist(), state.last_command)
+        command = np.array(out)
         e = cfg.measurements.y_ref - y
         cost = 0.5 * float(np.einsum('i,ia,ia->', cfg.measurements.weights, e, e))
         next_state = replace(state, attitude=X, last_rate=np.array(rate, dtype=float),
-                             steps=state.steps + 1)
+                             steps=state.steps + 1, last_command=raw)
         return command, next_state, StepInfo(cost, rate_error, omega_c, saturated=saturated)

@@ -85,24 +85,33 @@ def _has_internal_model(scenario: Scenario) -> bool:
 def simulate(scenario: Scenario, duration: Optional[float] = None, dt: Optional[float] = None,
              mode: Optional[str] = None, initial_poses: Optional[np.ndarray] = None,
              record_every: int = 1, full_state: bool = True,
-             progress: Optional[Callable[[float], None]] = None) -> Trajectory:
+             progress: Optional[Callable[[float], None]] = None,
+             initial_rates: Optional[np.ndarray] = None,
+             initial_deltas: Optional[np.ndarray] = None) -> Trajectory:
     """
     Run a scenario; duration/dt/mode default to the scenario's simulation section.
 
     initial_poses: optional (B, n, n) batch of initial plant attitudes (continuous mode).
-    record_every: keep one sample in that many steps; progress(fraction) is called ~100x.
+    initial_rates (rigid body, (..., 3)) and initial_deltas (internal model, (..., m))
+    override Omega(0) = plant.initial_rate and delta(0) = 0, broadcast over the batch
+    (continuous mode only).  record_every: keep one sample in that many steps;
+    full_state=False keeps only the metrics (computed at each recorded sample, so a large
+    batch needs no memory for the states); progress(fraction) is called ~100x.
     """
     mode = mode or scenario.sim_mode
     if mode not in MODES:
         raise ValueError(f'mode: must be one of {MODES}, got {mode!r}')
     duration = scenario.duration if duration is None else float(duration)
     if mode == 'sampled':
-        if initial_poses is not None:
-            raise ValueError('initial_poses: batched runs need mode continuous')
+        for name, value in (('initial_poses', initial_poses), ('initial_rates', initial_rates),
+                            ('initial_deltas', initial_deltas)):
+            if value is not None:
+                raise ValueError(f'{name}: only supported in mode continuous')
         return _simulate_sampled(scenario, duration, dt or scenario.control_period,
                                  record_every, progress)
     return _simulate_continuous(scenario, duration, dt or scenario.sim_dt, initial_poses,
-                                record_every, full_state, progress)
+                                record_every, full_state, progress, initial_rates,
+                                initial_deltas)
 
 
 def _steps(duration: float, dt: float) -> int:
@@ -165,7 +174,9 @@ def _simulate_sampled(scenario: Scenario, duration: float, dt: float, record_eve
 def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
                          initial_poses: Optional[np.ndarray], record_every: int,
                          full_state: bool,
-                         progress: Optional[Callable[[float], None]]) -> Trajectory:
+                         progress: Optional[Callable[[float], None]],
+                         initial_rates: Optional[np.ndarray] = None,
+                         initial_deltas: Optional[np.ndarray] = None) -> Trajectory:
     n = _steps(duration, dt)
     g = scenario.group
     reg = scenario.regulator
@@ -177,11 +188,17 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
     batch = X0.shape[:-2]
     X_d0 = np.broadcast_to(scenario.exosystem_initial, batch + X0.shape[-2:])
     delta0 = np.zeros(batch + (m,))
+    if initial_deltas is not None:
+        delta0 = np.broadcast_to(np.asarray(initial_deltas, dtype=float), batch + (m,))
     rigid = scenario.plant.model == 'rigid_body'
+    if initial_rates is not None and not rigid:
+        raise ValueError('initial_rates: only for a rigid_body plant')
     if rigid:
         J_true = scenario.plant.inertia
         J_true_inv = np.linalg.inv(J_true)
-        rate0 = np.broadcast_to(scenario.plant.initial_rate, batch + (3,))
+        rate0 = np.broadcast_to(
+            scenario.plant.initial_rate if initial_rates is None
+            else np.asarray(initial_rates, dtype=float), batch + (3,))
         z = np.concatenate([rate0, delta0], axis=-1)
 
         def field(t, Rs, zz):
@@ -217,15 +234,37 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
 
     so3_fast = g.name == 'SO3'
     state = (np.stack([X0, X_d0], axis=-3) if so3_fast else (X0, X_d0)), z
-    rec: dict[str, list] = {k: [] for k in ('t', 'X', 'X_d', 'z')}
+    has_model = _has_internal_model(scenario)
+
+    def metrics_of(w, X, X_d, zz):
+        # w: (..., m) exosystem state broadcastable against the batch of X, X_d, zz
+        out: dict[str, Optional[np.ndarray]] = {
+            'attitude_error': attitude_error(scenario, X, X_d)}
+        delta = zz[..., 3:] if rigid else zz
+        if rigid:
+            y = so3_body_measurements(X, X_d, meas.y_ring)
+            bs = so3_laws.backstepping_law(X, zz[..., :3], y, delta, reg.inertia, reg.gains,
+                                           model, meas, law=reg.law)
+            out['rate_error'] = _metric_norm(bs.rate_error)
+        else:
+            out['rate_error'] = None
+        out['internal_model_error'] = _metric_norm(w - delta) if has_model else None
+        return out
+
+    rec: dict[str, list] = {k: [] for k in ('t', 'X', 'X_d', 'z', 'metrics')}
+    w_pad = (1,) * len(batch)
 
     def record(k, st):
         Xs, zz = st
         X, X_d = (Xs[..., 0, :, :], Xs[..., 1, :, :]) if so3_fast else Xs
         rec['t'].append(k * dt)
-        rec['X'].append(X)
-        rec['X_d'].append(X_d)
-        rec['z'].append(zz)
+        if full_state:
+            rec['X'].append(X)
+            rec['X_d'].append(X_d)
+            rec['z'].append(zz)
+        else:
+            w_k = w_of_t(k * dt)
+            rec['metrics'].append(metrics_of(w_k.reshape(w_pad + w_k.shape), X, X_d, zz))
 
     start = time.perf_counter()
     record(0, state)
@@ -241,24 +280,17 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
             progress(k / n)
     wall = time.perf_counter() - start
     t = np.asarray(rec['t'])
+    if not full_state:
+        metrics = {key: (None if rec['metrics'][0][key] is None
+                         else np.asarray([m_k[key] for m_k in rec['metrics']]))
+                   for key in ('attitude_error', 'rate_error', 'internal_model_error')}
+        return Trajectory(t, {}, metrics, 'continuous', dt, wall, n)
     X, X_d, zs = (np.asarray(rec[key]) for key in ('X', 'X_d', 'z'))
     w = np.stack([w_of_t(ti) for ti in t])
     states = {'X': X, 'X_d': X_d, 'w': w}
-    metrics: dict[str, Optional[np.ndarray]] = {
-        'attitude_error': attitude_error(scenario, X, X_d)}
-    delta = zs[..., 3:] if rigid else zs
-    states['delta'] = delta
+    states['delta'] = zs[..., 3:] if rigid else zs
     if rigid:
         states['rate'] = zs[..., :3]
-        y = so3_body_measurements(X, X_d, meas.y_ring)
-        out = so3_laws.backstepping_law(X, zs[..., :3], y, delta, reg.inertia, reg.gains,
-                                        model, meas, law=reg.law)
-        metrics['rate_error'] = _metric_norm(out.rate_error)
-    else:
-        metrics['rate_error'] = None
-    w_b = w.reshape(w.shape[:1] + (1,) * len(batch) + w.shape[1:])
-    metrics['internal_model_error'] = (_metric_norm(w_b - delta)
-                                       if _has_internal_model(scenario) else None)
-    if not full_state:
-        states = {}
+    w_b = w.reshape(w.shape[:1] + w_pad + w.shape[1:])
+    metrics = metrics_of(w_b, X, X_d, zs)
     return Trajectory(t, states, metrics, 'continuous', dt, wall, n)

@@ -116,3 +116,22 @@ def test_bad_command_limit():
     with pytest.raises(ValueError, match='command_limit: each axis must be > 0'):
         RegulatorConfig(mode='backstepping', gains=GAINS, internal_model=EXO,
                         measurements=MEAS, command_limit=[1.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize('prediction', ['linear', 'none'])
+def test_command_prediction(prediction):
+    rng = np.random.default_rng(5)
+    cfg = dict(mode='backstepping', gains=GAINS, internal_model=EXO, measurements=MEAS,
+               inertia=J)
+    reg = SampledRegulator(RegulatorConfig(command_prediction=prediction, **cfg))
+    state = reg.initial_state(delta=rng.normal(size=EXO.state_dim))
+    y = np.stack([random_rotation(rng)[:, 0], random_rotation(rng)[:, 0]])
+    u0, state, _ = reg.step(state, y, rng.normal(size=3), 0.01)
+    raw0 = state.last_command
+    np.testing.assert_array_equal(u0, raw0)           # nothing to extrapolate from yet
+    u1, state, _ = reg.step(state, y, rng.normal(size=3), 0.01)
+    expected = 1.5 * state.last_command - 0.5 * raw0 if prediction == 'linear' \
+        else state.last_command
+    np.testing.assert_allclose(u1, expected, atol=1e-14)
+    _, held, _ = reg.hold(state, None, 0.01)
+    assert held.last_command is None                   # no extrapolation across a hold

@@ -8,10 +8,10 @@ the scripts are missing.  The wheels' bootstrapper re-executes the interpreter w
 ``execve`` (same PID), so SIGINT reaches the node's own handler: each process must exit 0
 after logging its shutdown line.
 
-Horizon 40 s of simulated time (4000 lockstep steps, ~15 s here): the sampled-data loop
-takes tr(I - R_e) from 3.9 to a mean of 0.02 over [30 s, 40 s] (simulator: max 0.054;
-the zero-order hold keeps it from reaching zero, about 4e-3 at 400 s), and the lockstep
-run over three processes must equal the simulator to 1e-9.
+Horizon 100 s of simulated time (10 000 lockstep steps, ~30 s here): the sampled-data loop
+takes tr(I - R_e) from 3.9 to at most 3e-3 over [90 s, 100 s] and 5e-4 at 100 s (simulator
+with the default linear command prediction; 1e-6 by 300 s), and the lockstep run over
+three processes must equal the simulator to 1e-9.
 """
 
 import os
@@ -32,7 +32,7 @@ from lie_regulator_ros.sim.closed_loop import simulate
 from .conftest import BACKSTEPPING, REPO
 
 EXECUTABLES = ('exosystem_node', 'plant_node', 'regulator_node')
-DURATION = 40.0
+DURATION = 100.0
 
 
 def _command(exe):
@@ -55,13 +55,13 @@ def test_three_processes_converge_and_exit_cleanly(ros_context, ros_env):
             args = _command(exe) + ['--ros-args', '--params-file', str(BACKSTEPPING)]
             if exe == 'plant_node':
                 # start_delay: the monitor in this process may be discovered last.
-                args += ['-p', f'duration:={DURATION}', '-p', 'start_delay:=2.0']
+                args += ['-p', f'duration:={DURATION}', '-p', 'start_delay:=4.0']
             procs[exe] = subprocess.Popen(args, env=ros_env, cwd=REPO,
                                           stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                           stderr=subprocess.STDOUT, text=True)
         start = time.monotonic()
         first = None
-        while n not in monitor.truth and time.monotonic() - start < 90.0:
+        while n not in monitor.truth and time.monotonic() - start < 240.0:
             executor.spin_once(timeout_sec=0.1)
             if first is None and monitor.truth:
                 first = time.monotonic()
@@ -82,8 +82,8 @@ def test_three_processes_converge_and_exit_cleanly(ros_context, ros_env):
         for exe, proc in procs.items():
             assert proc.returncode == 0, (exe, proc.returncode, outputs[exe])
             assert 'Traceback' not in outputs[exe], outputs[exe]
-        assert 'plant: finished after 4000 steps' in outputs['plant_node']
-        assert 'plant: 4000 steps' in outputs['plant_node']     # logged by destroy_node
+        assert f'plant: finished after {n} steps' in outputs['plant_node']
+        assert f'plant: {n} steps' in outputs['plant_node']     # logged by destroy_node
     finally:
         for proc in procs.values():
             if proc.poll() is None:
@@ -93,7 +93,7 @@ def test_three_processes_converge_and_exit_cleanly(ros_context, ros_env):
         monitor.destroy_node()
 
     ks, err = monitor.attitude_error()
-    assert len(ks) >= 0.99 * (n + 1) and ks[-1] == n
+    assert len(ks) >= 0.95 * (n + 1) and ks[-1] == n     # late discovery may miss a few
     sim = simulate(config.load_scenario(BACKSTEPPING), mode='sampled', duration=DURATION)
     print(f"max |ROS - simulator| of tr(I - R_e): "
           f"{np.max(np.abs(err - sim.metrics['attitude_error'][ks])):.1e}")
@@ -101,4 +101,4 @@ def test_three_processes_converge_and_exit_cleanly(ros_context, ros_env):
     t = ks * steps.dt
     last = t >= DURATION - 10.0
     assert err[0] > 3.5
-    assert err[last].mean() < 0.05 and err[last].max() < 0.1, (err[last].mean(), err[last].max())
+    assert err[last].max() < 5e-3 and err[-1] < 1e-3, (err[last].max(), err[-1])
