@@ -8,18 +8,18 @@
     include_constant: false
     control_period: 0.01
     vehicle_initial_attitude_ypr_deg: [0.0, 0.0, 0.0]
-exosystem:
+/**/exosystem:
   ros__parameters:
     harmonic_amplitudes: [1.0, 0.0, 0.0,  0.0, 2.0, 0.0,  0.0, 0.0, 3.0]
     initial_attitude_ypr_deg: [180.0, 45.0, 45.0]
-regulator:
+/**/regulator:
   ros__parameters:
     mode: kinematic
     internal_model: full
     k_p: 2.0
     k_i: 0.4
     direction_weights: [1.0, 1.0]
-plant:
+/**/plant:
   ros__parameters:
     model: kinematic
 simulation:

@@ -9,12 +9,12 @@
     include_constant: false
     control_period: 0.01                                   # s
     vehicle_initial_attitude_ypr_deg: [0.0, 0.0, 0.0]     # R(0) = I
-exosystem:
+/**/exosystem:
   ros__parameters:
     harmonic_amplitudes: [1.0, 0.0, 0.0,  0.0, 2.0, 0.0,  0.0, 0.0, 3.0]   # rad/s per frequency
     harmonic_phases: []
     initial_attitude_ypr_deg: [180.0, 45.0, 45.0]
-regulator:
+/**/regulator:
   ros__parameters:
     mode: backstepping
     law: corrected            # 'printed' reproduces the paper's eqs. (SO3-BS-Gamma/Beta) as printed
@@ -24,7 +24,7 @@ regulator:
     k_d: 2.0
     inertia: [2.0, 1.5, 1.0]  # kg m^2, controller's J
     direction_weights: [1.0, 1.0]
-plant:
+/**/plant:
   ros__parameters:
     model: rigid_body
     inertia: [2.2, 1.3, 1.1]  # kg m^2, true J (unknown to the controller)

@@ -10,20 +10,20 @@
     include_constant: true
     control_period: 0.01
     vehicle_initial_pose: [1.0, 0.0, 0.0,  0.0, 1.0, 0.0,  0.0, 0.0, 1.0]   # at the origin
-exosystem:
+/**/exosystem:
   ros__parameters:
     harmonic_amplitudes: [0.2, 0.0, 0.3]          # vx, vy (m/s), w (rad/s) at 0.5 rad/s
     harmonic_phases: [0.0, 0.0, 1.5707963267948966]
     constant_velocity: [0.5, 0.0, 0.1]
     initial_pose: [0.0, -1.0, 2.0,  1.0, 0.0, 1.0,  0.0, 0.0, 1.0]   # 90 deg, at (2, 1)
-regulator:
+/**/regulator:
   ros__parameters:
     mode: general
     internal_model: full
     k_p: 2.0
     k_i: 0.4
     direction_weights: [1.0, 1.0]
-plant:
+/**/plant:
   ros__parameters:
     model: kinematic
 simulation:

@@ -29,7 +29,9 @@ def test_paper_settings():
 
 
 def _write(tmp_path, edit):
-    data = yaml.safe_load((CONFIG / 'paper_so3_backstepping.yaml').read_text())
+    raw = yaml.safe_load((CONFIG / 'paper_so3_backstepping.yaml').read_text())
+    # '/**/regulator' and 'regulator' are the same section for the loader.
+    data = {key if key == '/**' else key.split('/')[-1]: body for key, body in raw.items()}
     edit(data)
     path = tmp_path / 'bad.yaml'
     path.write_text(yaml.safe_dump(data))
@@ -77,3 +79,12 @@ def test_every_parameter_has_a_description_and_valid_default():
         for item in items:
             assert item.description, (section, item.name)
             assert item.kind in ('double', 'double_array', 'integer', 'bool', 'string')
+
+
+def test_namespaced_section_keys_are_equivalent(tmp_path):
+    raw = yaml.safe_load((CONFIG / 'paper_so3_backstepping.yaml').read_text())
+    assert '/**/regulator' in raw
+    bare = {key if key == '/**' else key.split('/')[-1]: body for key, body in raw.items()}
+    path = tmp_path / 'bare.yaml'
+    path.write_text(yaml.safe_dump(bare))
+    assert load_scenario(path).values == load_scenario(CONFIG / 'paper_so3_backstepping.yaml').values

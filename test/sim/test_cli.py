@@ -91,7 +91,8 @@ def test_simulate_default_out_dir(tmp_path, monkeypatch):
 
 
 def _bad_file(tmp_path, edit):
-    data = yaml.safe_load(Path(PAPER).read_text())
+    raw = yaml.safe_load(Path(PAPER).read_text())
+    data = {key if key == '/**' else key.split('/')[-1]: body for key, body in raw.items()}
     edit(data)
     path = tmp_path / 'bad.yaml'
     path.write_text(yaml.safe_dump(data))
