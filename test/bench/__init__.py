@@ -1,0 +1,1 @@
+"""Tests that the benchmark baselines (bench/) compute what the package computes."""
