@@ -69,7 +69,9 @@ def body_measurements(X: np.ndarray, X_d: np.ndarray, y_ring: np.ndarray) -> np.
 
 def so3_body_measurements(R: np.ndarray, R_d: np.ndarray, y_ring: np.ndarray) -> np.ndarray:
     """SO(3) outputs y_i = R^T R_d y°_i; R, R_d: (..., 3, 3) -> (..., nu, 3)."""
-    return np.einsum('...ba,...bc,ic->...ia', R, R_d, y_ring)
+    # Two 2-operand products: numpy's 3-operand einsum takes a slow unoptimised path.
+    inertial = np.einsum('...bc,ic->...ib', R_d, y_ring)            # R_d y°_i
+    return np.einsum('...ba,...ib->...ia', R, inertial)
 
 
 def errors(y: np.ndarray, y_ref: np.ndarray) -> np.ndarray:

@@ -66,7 +66,7 @@ def kinematic_law(R: np.ndarray, y: np.ndarray, delta: np.ndarray, gains: Gains,
     sigma = error_torque(y, meas)
     omega_c = _rot_T(R, exo.velocity(delta)) + 0.5 * gains.k_p * sigma
     beta = 0.5 * gains.k_i * _rot(R, sigma)
-    delta_dot = delta @ exo.S.T + 2.0 * (beta @ exo.C)
+    delta_dot = delta @ exo.S_T + 2.0 * (beta @ exo.C)
     return omega_c, delta_dot
 
 
@@ -120,15 +120,17 @@ def backstepping_terms(R: np.ndarray, omega: np.ndarray, y: np.ndarray, delta: n
     omega_c = body_Delta + alpha
     rate_error = omega - omega_c
     # M = sum_i w_i (y_i^r)x (y_i)x = sum_i w_i (y_i y_i^r^T - (y_i^r . y_i) I)
-    M = (np.einsum('i,...ia,ib->...ab', w, y, y_ref)
-         - np.einsum('i,...ia,ia->...', w, y, y_ref)[..., None, None] * np.eye(3))
-    feed = np.einsum('...ba,...b->...a', M, rate_error @ J.T)          # M^T J Omega~
+    wy_ref = w[:, None] * y_ref
+    M = (np.einsum('...ia,ib->...ab', y, wy_ref)
+         - np.sum(y * wy_ref, axis=(-2, -1))[..., None, None] * np.eye(3))
+    J_T = np.ascontiguousarray(J.T)
+    feed = np.einsum('...ba,...b->...a', M, rate_error @ J_T)          # M^T J Omega~
     beta = 0.5 * gains.k_i * _rot(R, sigma + c_beta * gains.k_p * feed)
-    delta_dot = delta @ exo.S.T + 2.0 * (beta @ exo.C)
-    torque = (_cross(omega, omega @ J.T)
+    delta_dot = delta @ exo.S_T + 2.0 * (beta @ exo.C)
+    torque = (_cross(omega, omega @ J_T)
               + (_rot_T(R, exo.velocity(delta_dot)) - _cross(omega, body_Delta)
                  + c_gamma * gains.k_p * np.einsum('...ab,...b->...a', M, rate_error + alpha)
-                 ) @ J.T
+                 ) @ J_T
               + c_sigma * sigma
               - gains.k_d * rate_error)
     return BacksteppingOutput(torque=torque, delta_dot=delta_dot, omega_c=omega_c,

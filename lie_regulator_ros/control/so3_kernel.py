@@ -39,15 +39,24 @@ class SO3Kernel:
         C, S = internal_model.C, internal_model.S
         self._CS_CCt2 = (C @ S, 2.0 * C @ C.T)
         self._cc = [float(v) for v in self._CS_CCt2[1].ravel()]
-        self._per_dt: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._per_dt: dict[Optional[float], tuple[np.ndarray, np.ndarray]] = {}
 
-    def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Return (stacked [C; C S; Phi], G = 2 Psi C^T) for this dt (cached)."""
+    def _matrices(self, dt: Optional[float]) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return (stacked, G) such that stacked @ delta = [C delta; C S delta; A delta].
+
+        For a control period dt: A = Phi = expm(S dt), G = 2 Psi C^T, so A delta + G beta is
+        the exact ZOH update delta+.  For dt None (continuous time): A = S, G = 2 C^T, so
+        A delta + G beta is delta' of eq. (delta_TH).  Cached per dt.
+        """
         mats = self._per_dt.get(dt)
         if mats is None:
             exo = self.exo
-            stacked = np.vstack([exo.C, self._CS_CCt2[0], exo.transition(dt)])
-            mats = (stacked, 2.0 * exo.zoh_input_matrix(dt) @ exo.C.T)
+            if dt is None:
+                A, G = exo.S, 2.0 * exo.C.T
+            else:
+                A, G = exo.transition(dt), 2.0 * exo.zoh_input_matrix(dt) @ exo.C.T
+            mats = (np.vstack([exo.C, self._CS_CCt2[0], A]), np.ascontiguousarray(G))
             self._per_dt[dt] = mats
         return mats
 
@@ -83,12 +92,15 @@ class SO3Kernel:
                 r20 * e00 + r21 * e10 + r22 * e20, r20 * e01 + r21 * e11 + r22 * e21,
                 r20 * e02 + r21 * e12 + r22 * e22]
 
-    def law(self, R: list, y: list, rate: list, delta: np.ndarray, dt: float) -> tuple:
+    def law(self, R: list, y: list, rate: list, delta: np.ndarray,
+            dt: Optional[float]) -> tuple:
         """
         Evaluate the law at (R, y, rate, delta).
 
-        R: 9 floats; y: list of (3,) float lists; rate: 3 floats.  Returns (command list,
-        beta list, omega_c list, rate_error list or None, cost, stacked product, G).
+        R: 9 floats; y: list of (3,) float lists; rate: 3 floats; dt: control period, or None
+        in continuous time.  Returns (command list, beta list, omega_c list, rate_error list
+        or None, cost, stacked product, G); prod[6:] + G @ beta is delta+ (sampled) or
+        delta' (continuous), see :meth:`_matrices`.
         """
         stacked, G = self._matrices(dt)
         prod = stacked @ delta

@@ -62,7 +62,7 @@ def theorem1_law(group: MatrixLieGroup, X: np.ndarray, y: np.ndarray, delta: np.
     U = group.adjoint(X_inv, Delta) - gains.k_p * group.project_to_algebra(A)
     beta = -gains.k_i * group.project_to_algebra(
         np.swapaxes(X_inv, -1, -2) @ A @ np.swapaxes(X, -1, -2))
-    delta_dot = delta @ exo.S.T + (group.vee(beta) @ group.q.T) @ exo.C
+    delta_dot = delta @ exo.S_T + (group.vee(beta) @ group.q.T) @ exo.C
     return group.vee(U), delta_dot
 
 

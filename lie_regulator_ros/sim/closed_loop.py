@@ -27,6 +27,7 @@ from ..control.regulator import SampledRegulator
 from ..control.theorem1 import theorem1_law
 from .components import ReferenceGenerator, SampledPlant
 from .integrators import rkmk4_step, so3_rkmk4_step
+from .scalar_loop import run_scalar
 
 MODES = ('continuous', 'sampled')
 
@@ -267,8 +268,18 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
             rec['metrics'].append(metrics_of(w_k.reshape(w_pad + w_k.shape), X, X_d, zz))
 
     start = time.perf_counter()
-    record(0, state)
-    for k in range(n):
+    if so3_fast and batch == ():
+        # One trajectory: the float path (same scheme, same result to round-off).
+        def on_record(k, X, X_d, rate, delta):
+            record(k, (np.stack([X, X_d]), np.concatenate([rate, delta])))
+
+        run_scalar(scenario, n, dt, X0, X_d0, rate0 if rigid else None, delta0,
+                   lambda t: exo_true.velocity(w_of_t(t)), on_record, record_every, progress)
+        n_loop = 0
+    else:
+        record(0, state)
+        n_loop = n
+    for k in range(n_loop):
         if so3_fast:
             state = so3_rkmk4_step(field, k * dt, state[0], state[1], dt)
         else:
