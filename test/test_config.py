@@ -87,4 +87,5 @@ def test_namespaced_section_keys_are_equivalent(tmp_path):
     bare = {key if key == '/**' else key.split('/')[-1]: body for key, body in raw.items()}
     path = tmp_path / 'bare.yaml'
     path.write_text(yaml.safe_dump(bare))
-    assert load_scenario(path).values == load_scenario(CONFIG / 'paper_so3_backstepping.yaml').values
+    reference = load_scenario(CONFIG / 'paper_so3_backstepping.yaml')
+    assert load_scenario(path).values == reference.values
