@@ -284,3 +284,35 @@ class MatrixLieGroup:
     def __repr__(self) -> str:
         """Short representation, e.g. ``MatrixLieGroup('SO3', n=3, k=3)``."""
         return f'MatrixLieGroup({self.name!r}, n={self.matrix_dim}, k={self.tangent_dim})'
+
+
+def act(x: ArrayLike, y: ArrayLike) -> np.ndarray:
+    """Return the left action X y on R^n; (..., n, n), (..., n) -> (..., n)."""
+    return np.matmul(x, np.asarray(y, dtype=np.float64)[..., None])[..., 0]
+
+
+def identity_matrix(n: int, batch_shape: Tuple[int, ...] = ()) -> np.ndarray:
+    """Return the identity I_n, shape (*batch_shape, n, n)."""
+    return np.broadcast_to(np.eye(n), tuple(batch_shape) + (n, n)).copy()
+
+
+def group_from_module(name: str, namespace: dict, basis: np.ndarray
+                      ) -> Tuple[np.ndarray, np.ndarray, 'MatrixLieGroup']:
+    """
+    Build (D, Q, group) for a group module from its functions and algebra basis.
+
+    namespace: the module's globals with hat, vee, exp, log, inverse, adjoint,
+    adjoint_matrix, project_to_algebra, act, check_element, check_tangent, MATRIX_DIM,
+    TANGENT_DIM.  D = duplication_from_basis(basis), Q = D^T D (read-only; rounded to 12
+    decimals so that an orthonormal basis gives exactly I despite 1/sqrt(2)^2 rounding).
+    """
+    duplication = duplication_from_basis(basis)
+    q = np.round(duplication.T @ duplication, 12)
+    q.setflags(write=False)
+    group = MatrixLieGroup(
+        name=name, matrix_dim=namespace['MATRIX_DIM'], tangent_dim=namespace['TANGENT_DIM'],
+        duplication=duplication, q=q,
+        **{key: namespace[key] for key in (
+            'hat', 'vee', 'exp', 'log', 'inverse', 'adjoint', 'adjoint_matrix',
+            'project_to_algebra', 'act', 'check_element', 'check_tangent')})
+    return duplication, q, group

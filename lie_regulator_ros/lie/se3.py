@@ -15,7 +15,7 @@ exp/log are closed form (V matrix, Taylor expansions near angle 0); all function
 batched over leading axes ``...`` and do not validate their input.
 """
 
-from typing import Tuple
+import functools
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -169,14 +169,10 @@ def project_to_algebra(a: ArrayLike) -> np.ndarray:
     return hat(vee(a))
 
 
-def act(x: ArrayLike, y: ArrayLike) -> np.ndarray:
-    """Return the left action X y on homogeneous vectors; (..., 4, 4), (..., 4) -> (..., 4)."""
-    return np.matmul(x, np.asarray(y, dtype=np.float64)[..., None])[..., 0]
+act = base.act                  # left action (X, y) -> X y on R^n
 
 
-def identity(batch_shape: Tuple[int, ...] = ()) -> np.ndarray:
-    """Return the identity I_4, shape (*batch_shape, 4, 4)."""
-    return np.broadcast_to(np.eye(4), tuple(batch_shape) + (4, 4)).copy()
+identity = functools.partial(base.identity_matrix, 4)   # identity(batch_shape)
 
 
 def check_tangent(v: ArrayLike, name: str = 'v') -> np.ndarray:
@@ -198,25 +194,4 @@ def check_element(x: ArrayLike, name: str = 'X', tol: float = 1e-6) -> np.ndarra
     return x
 
 
-DUPLICATION: np.ndarray = base.duplication_from_basis(_BASIS)
-Q: np.ndarray = DUPLICATION.T @ DUPLICATION
-Q.setflags(write=False)
-
-GROUP = base.MatrixLieGroup(
-    name='SE3',
-    matrix_dim=MATRIX_DIM,
-    tangent_dim=TANGENT_DIM,
-    hat=hat,
-    vee=vee,
-    exp=exp,
-    log=log,
-    inverse=inverse,
-    adjoint=adjoint,
-    adjoint_matrix=adjoint_matrix,
-    project_to_algebra=project_to_algebra,
-    duplication=DUPLICATION,
-    q=Q,
-    act=act,
-    check_element=check_element,
-    check_tangent=check_tangent,
-)
+DUPLICATION, Q, GROUP = base.group_from_module('SE3', globals(), _BASIS)

@@ -26,7 +26,7 @@ log raises ValueError where the principal real logarithm does not exist (a real 
 <= 0) or is not in sl(3) (det X != 1). The action is X y on R^3 (homogeneous image points).
 """
 
-from typing import Tuple
+import functools
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -157,14 +157,10 @@ def project_to_algebra(a: ArrayLike) -> np.ndarray:
     return a - tr3[..., None, None] * np.eye(3)
 
 
-def act(x: ArrayLike, y: ArrayLike) -> np.ndarray:
-    """Return the left action X y on R^3; (..., 3, 3), (..., 3) -> (..., 3)."""
-    return np.matmul(x, np.asarray(y, dtype=np.float64)[..., None])[..., 0]
+act = base.act                  # left action (X, y) -> X y on R^n
 
 
-def identity(batch_shape: Tuple[int, ...] = ()) -> np.ndarray:
-    """Return the identity I_3, shape (*batch_shape, 3, 3)."""
-    return np.broadcast_to(np.eye(3), tuple(batch_shape) + (3, 3)).copy()
+identity = functools.partial(base.identity_matrix, 3)   # identity(batch_shape)
 
 
 def check_tangent(v: ArrayLike, name: str = 'v') -> np.ndarray:
@@ -184,26 +180,4 @@ def check_element(x: ArrayLike, name: str = 'X', tol: float = 1e-6) -> np.ndarra
     return x
 
 
-DUPLICATION: np.ndarray = base.duplication_from_basis(_BASIS)
-# D^T D = I_8 up to rounding of 1/sqrt(2)^2 etc.; store the exact identity.
-Q: np.ndarray = np.round(DUPLICATION.T @ DUPLICATION, 12)
-Q.setflags(write=False)
-
-GROUP = base.MatrixLieGroup(
-    name='SL3',
-    matrix_dim=MATRIX_DIM,
-    tangent_dim=TANGENT_DIM,
-    hat=hat,
-    vee=vee,
-    exp=exp,
-    log=log,
-    inverse=inverse,
-    adjoint=adjoint,
-    adjoint_matrix=adjoint_matrix,
-    project_to_algebra=project_to_algebra,
-    duplication=DUPLICATION,
-    q=Q,
-    act=act,
-    check_element=check_element,
-    check_tangent=check_tangent,
-)
+DUPLICATION, Q, GROUP = base.group_from_module('SL3', globals(), _BASIS)

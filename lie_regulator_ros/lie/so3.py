@@ -16,6 +16,7 @@ leading axes ``...`` and do not validate their input (use :func:`check_element` 
 :func:`check_tangent`).
 """
 
+import functools
 from typing import Tuple
 
 import numpy as np
@@ -186,14 +187,10 @@ def project_to_algebra(a: ArrayLike) -> np.ndarray:
     return 0.5 * (a - np.swapaxes(a, -1, -2))
 
 
-def act(r: ArrayLike, y: ArrayLike) -> np.ndarray:
-    """Return the left action R y on R^3; (..., 3, 3), (..., 3) -> (..., 3)."""
-    return np.matmul(r, np.asarray(y, dtype=np.float64)[..., None])[..., 0]
+act = base.act                  # left action (X, y) -> X y on R^n
 
 
-def identity(batch_shape: Tuple[int, ...] = ()) -> np.ndarray:
-    """Return the identity I_3, shape (*batch_shape, 3, 3)."""
-    return np.broadcast_to(np.eye(3), tuple(batch_shape) + (3, 3)).copy()
+identity = functools.partial(base.identity_matrix, 3)   # identity(batch_shape)
 
 
 def check_tangent(v: ArrayLike, name: str = 'v') -> np.ndarray:
@@ -214,25 +211,4 @@ def check_element(r: ArrayLike, name: str = 'X', tol: float = 1e-6) -> np.ndarra
     return r
 
 
-DUPLICATION: np.ndarray = base.duplication_from_basis(_BASIS)
-Q: np.ndarray = DUPLICATION.T @ DUPLICATION
-Q.setflags(write=False)
-
-GROUP = base.MatrixLieGroup(
-    name='SO3',
-    matrix_dim=MATRIX_DIM,
-    tangent_dim=TANGENT_DIM,
-    hat=hat,
-    vee=vee,
-    exp=exp,
-    log=log,
-    inverse=inverse,
-    adjoint=adjoint,
-    adjoint_matrix=adjoint_matrix,
-    project_to_algebra=project_to_algebra,
-    duplication=DUPLICATION,
-    q=Q,
-    act=act,
-    check_element=check_element,
-    check_tangent=check_tangent,
-)
+DUPLICATION, Q, GROUP = base.group_from_module('SO3', globals(), _BASIS)
