@@ -10,6 +10,8 @@ Subcommands::
                              [--threshold E] [--weights W1,W2,...] [--no-equilibria]
     lie-regulator demo [CONFIG.yaml] ...        (ROS 2 nodes; needs rclpy)
     lie-regulator bag-info | replay | bag-recover ...   (bag tools, when available)
+    lie-regulator plot BAG [--out DIR]           (the paper's figures from a bag)
+    lie-regulator replay-regulator BAG [--params-file CONFIG] [-p NAME=VALUE] [--out BAG2]
 
 simulate, compare and montecarlo need no ROS.  The ROS parts are imported only when their
 subcommand runs.  Exit codes: 0 success, 1 runtime failure, 2 bad arguments or a bad

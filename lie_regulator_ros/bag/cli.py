@@ -1,5 +1,8 @@
 """
-``lie-regulator`` subcommands for bags: ``bag-info``, ``replay``, ``bag-recover``.
+``lie-regulator`` subcommands for bags and recorded runs.
+
+``bag-info``, ``replay``, ``bag-recover``, ``plot`` (:mod:`.plot`) and ``replay-regulator``
+(:mod:`.open_loop`).
 
 The ``lie-regulator`` command registers them with :func:`add_subcommands` and dispatches::
 
@@ -31,6 +34,16 @@ def _positive_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
     if not value > 0:
         raise argparse.ArgumentTypeError(f'{text!r} must be > 0')
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'{text!r} must be >= 1')
     return value
 
 
@@ -85,9 +98,72 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parameter(text: str) -> tuple:
+    name, sep, value = text.partition('=')
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f'{text!r}: expected NAME=VALUE, e.g. k_p=3.0')
+    import yaml
+    try:
+        parsed = yaml.safe_load(value)
+    except yaml.YAMLError:
+        parsed = value
+    return name.strip(), parsed
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Draw the paper's error figures from a bag of the loop."""
+    from lie_regulator_ros.bag.plot import plot_bag
+    try:
+        paths, data = plot_bag(args.bag, args.out, config_path=args.config,
+                               namespace=args.namespace, zoom_after=args.zoom_after)
+    except (BagError, OSError) as err:
+        print(f'lie-regulator plot: error: {err}', file=sys.stderr)
+        return 1
+    except ValueError as err:
+        print(f'lie-regulator plot: error: {err}', file=sys.stderr)
+        return 2
+    m = data.metrics
+    print(f'{args.bag}: {len(data.t)} steps, t = {data.t[0]:g} .. {data.t[-1]:g} s; '
+          f'scenario: {data.scenario_source}')
+    final = [f'tr(I - R_e) = {m["attitude_error"][-1]:.3e}']
+    if m['rate_error'] is not None:
+        final.append(f'|Omega~| = {m["rate_error"][-1]:.3e} rad/s')
+    if m['internal_model_error'] is not None:
+        final.append(f'|w - delta| = {m["internal_model_error"][-1]:.3e}')
+    print('  final ' + ', '.join(final))
+    for note in data.notes:
+        print(f'  note: {note}')
+    for path in paths:
+        print(f'  wrote {path}')
+    return 0
+
+
+def cmd_replay_regulator(args: argparse.Namespace) -> int:
+    """Feed a bag's measurements to a fresh regulator; compare (or write) its commands."""
+    from lie_regulator_ros.bag.open_loop import replay_regulator
+    try:
+        report = replay_regulator(
+            args.bag, args.params_file, dict(args.param or []), namespace=args.namespace,
+            out=args.out, domain_id=args.domain_id, isolated=not args.visible,
+            executor_kind=args.executor, max_steps=args.max_steps,
+            progress=None if args.quiet else lambda line: print(line, flush=True))
+    except (BagError, OSError) as err:
+        print(f'lie-regulator replay-regulator: error: {err}', file=sys.stderr)
+        return 1
+    except (ValueError, FileExistsError) as err:
+        print(f'lie-regulator replay-regulator: error: {err}', file=sys.stderr)
+        return 2
+    print(report.summary())
+    if report.interrupted:
+        return 130
+    return 1 if args.check and not report.identical else 0
+
+
 def add_subcommands(subparsers: Any) -> None:
     """
-    Register ``bag-info``, ``replay`` and ``bag-recover`` on an argparse subparsers object.
+    Register the bag subcommands on an argparse subparsers object.
+
+    ``bag-info``, ``replay``, ``bag-recover``, ``plot`` and ``replay-regulator``.
 
     Each subparser gets ``handler`` (and ``func``) defaults set to its handler.
     """
@@ -126,6 +202,56 @@ def add_subcommands(subparsers: Any) -> None:
     recover.add_argument('--keep-backup', action='store_true',
                          help='keep each rewritten original as <file>.mcap.bak')
     recover.set_defaults(handler=cmd_bag_recover, func=cmd_bag_recover)
+
+    plot = subparsers.add_parser(
+        'plot', help="draw the paper's error figures from a bag of the loop",
+        description='Compute tr(I - R_e) (ground_truth/attitude, reference/attitude), '
+                    '|Omega~| (regulator/metrics) and |w - delta| (regulator/internal_model '
+                    'and the exosystem) per step from a bag and draw them as the simulator '
+                    'does: <scenario>_bag_errors.png and <scenario>_bag_errors_zoom.png.')
+    plot.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
+    plot.add_argument('--out', metavar='DIR',
+                      help='output directory (default: the directory holding the bag)')
+    plot.add_argument('--config', metavar='CONFIG.yaml',
+                      help='scenario file (default: the one stored in the bag by '
+                           'lie-regulator demo; without any: X_r = I, time from the first '
+                           'stamp, no |w - delta|)')
+    plot.add_argument('--namespace', metavar='NS',
+                      help='the loop namespace, if the bag holds several')
+    plot.add_argument('--zoom-after', type=_non_negative_float, default=260.0, metavar='S',
+                      help='start of the zoomed figure in s (default 260, as the paper)')
+    plot.set_defaults(handler=cmd_plot, func=cmd_plot)
+
+    rr = subparsers.add_parser(
+        'replay-regulator', help='open loop: feed the measurements of a bag to a fresh regulator',
+        description='Feed the recorded measurements (directions, Imu) of a bag, step by '
+                    'step in lockstep, to a fresh regulator node and compare what it '
+                    'publishes with the recorded commands, internal model, metrics and '
+                    'diagnostics, byte for byte. With the parameters of the run they are '
+                    'identical; with other gains (-p k_p=3) the tool reports how much the '
+                    'command changes. The replay runs with ROS discovery off unless '
+                    '--visible, so it never commands a live loop.')
+    rr.add_argument('bag', metavar='BAG', help='bag directory or .mcap file (from step 0)')
+    rr.add_argument('--params-file', metavar='CONFIG.yaml',
+                    help='regulator params file (default: the scenario stored in the bag)')
+    rr.add_argument('-p', '--param', action='append', type=_parameter, metavar='NAME=VALUE',
+                    help='regulator parameter override (repeatable), e.g. -p k_p=3.0')
+    rr.add_argument('--out', metavar='BAG2',
+                    help='write the fed inputs and the regenerated outputs to this new bag')
+    rr.add_argument('--check', action='store_true',
+                    help='exit with code 1 unless every output is byte-identical')
+    rr.add_argument('--namespace', metavar='NS',
+                    help='the loop namespace, if the bag holds several')
+    rr.add_argument('--domain-id', type=int, default=None,
+                    help='ROS domain of the replay (default $ROS_DOMAIN_ID)')
+    rr.add_argument('--visible', action='store_true',
+                    help='join the ROS graph (default: discovery off, invisible to others)')
+    rr.add_argument('--executor', choices=('events', 'single'), default='events',
+                    help='rclpy executor (default events)')
+    rr.add_argument('--max-steps', type=_positive_int, default=None, metavar='N',
+                    help='feed at most N steps')
+    rr.add_argument('--quiet', action='store_true', help='no progress lines')
+    rr.set_defaults(handler=cmd_replay_regulator, func=cmd_replay_regulator)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

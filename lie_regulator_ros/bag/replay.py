@@ -12,6 +12,9 @@ from the recorded offered profiles (``Rosbag2QoS::adapt_offer_to_recorded_offers
 :class:`BagPlayer` works on a node the caller owns (one executor, in process): drive it with
 :meth:`BagPlayer.step` (e.g. from a timer, :meth:`BagPlayer.start_timer`) or run it with
 :meth:`BagPlayer.run`. :func:`replay` is the blocking, self-contained form used by the CLI.
+:meth:`BagPlayer.publish` and :meth:`BagPlayer.publish_clock_at` publish one message or clock
+tick now, for a caller that paces the replay itself (:mod:`.open_loop` feeds a regulator one
+step at a time).
 """
 
 import os
@@ -133,6 +136,20 @@ class BagPlayer:
         self._clock_pub.publish(msg)
         self._last_clock_ns = stamp_ns
         self._last_clock_wall = self._wall()
+
+    def publish(self, message: BagMessage) -> None:
+        """
+        Publish one recorded message now, whatever its time (for driving a node step by step).
+
+        :raises KeyError: if its topic is not replayed by this player.
+        """
+        self.publishers[message.topic].publish(message.data)
+        self.published += 1
+        self.published_per_topic[message.topic] += 1
+
+    def publish_clock_at(self, stamp_ns: int) -> None:
+        """Publish ``/clock`` = ``stamp_ns`` now (if this player publishes the clock)."""
+        self._publish_clock(int(stamp_ns))
 
     def step(self) -> int:
         """

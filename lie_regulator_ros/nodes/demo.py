@@ -8,6 +8,13 @@ subscribes to the ground-truth topics and the regulator's monitoring topics; at 
 the demo prints a summary (final attitude error tr(I - R_e) from the ground-truth topics,
 |Omega~|, steps, steps/s, real-time factor, bag path) and writes the error plots into the
 run directory (default ``runs/<UTC timestamp>/``; the bag is its ``bag/`` subdirectory).
+
+Recording: the Fast DDS reader limits are raised before ``rclpy.init``
+(:func:`.recorder_node.configure_fastdds_reader_limits`) so that the in-process recorder
+loses nothing, and the scenario (params file text, path and overrides) goes into the bag's
+``custom_data`` (:mod:`lie_regulator_ros.bag.loopbag`) for ``lie-regulator plot`` and
+``lie-regulator replay-regulator``.  SIGINT and SIGTERM stop the loop between two steps
+and close the bag properly (exit code 130 or 143).
 """
 
 import argparse
@@ -15,7 +22,9 @@ import datetime
 import inspect
 import os
 from pathlib import Path
+import signal
 import sys
+import threading
 import time
 from typing import Any, Callable, Iterable, Optional
 
@@ -28,6 +37,7 @@ from rclpy.context import Context
 from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64MultiArray
 
@@ -43,6 +53,38 @@ from .common import vector3
 
 DEFAULT_EXECUTOR = 'events'
 _IGNORED_TOPICS = ('/rosout', '/parameter_events')
+
+
+class SignalStop:
+    """
+    SIGINT/SIGTERM set :attr:`signum` instead of raising inside a callback (a context manager).
+
+    Installed only in the main thread (signal handlers cannot be set elsewhere); the loop
+    checks the flag between two spins, so the last step completes and the bag is closed.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        """Start with no signal received."""
+        self.signum: Optional[int] = None
+        self._previous: dict[int, Any] = {}
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.signum = signum
+
+    def __enter__(self) -> 'SignalStop':
+        """Install the handlers (main thread only)."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Restore the previous handlers."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
 
 
 class LoopMonitor(Node):
@@ -212,6 +254,8 @@ def run(args: argparse.Namespace) -> int:
     _print('\n'.join(f'  {key:<26} {value}' for key, value in summary.items()))
     if not getattr(args, 'no_plots', False):
         _plots(result, scenario, run_dir)
+    if result.get('signal'):
+        return 128 + int(result['signal'])
     return 0 if result['completed'] else 1
 
 
@@ -243,10 +287,29 @@ def run_lockstep(path: str, duration: float, *, run_dir: Optional[Path] = None,
 
     Returns a dict with 'summary' (printable), 't' and 'metrics' (for plot_errors),
     'monitor' (the LoopMonitor, destroyed but with its data), 'plant_state',
-    'regulator_state', 'steps', 'wall_s', 'completed', 'bag' (path or None); None if a
-    node refused its parameters (the reason is printed).  `namespace` puts the loop (and
-    the monitor) in a namespace; `overrides` maps a node section to extra parameters.
+    'regulator_state', 'steps', 'wall_s', 'completed', 'bag' (path or None), 'signal'
+    (the number of a SIGINT/SIGTERM that stopped the run, or None); None if a node refused
+    its parameters (the reason is printed).  `namespace` puts the loop (and
+    the monitor) in a namespace; `overrides` maps a node section to extra parameters
+    (recorded in the bag's custom_data with the scenario).
     """
+    if record:
+        from .recorder_node import configure_fastdds_reader_limits
+        configure_fastdds_reader_limits()   # before the first rclpy.init of the process
+    with SignalStop() as stop:
+        return _run_lockstep(path, duration, stop, run_dir=run_dir, record=record,
+                             executor_kind=executor_kind, domain_id=domain_id,
+                             full_monitor=full_monitor, extra_ros_args=extra_ros_args,
+                             namespace=namespace, overrides=overrides, progress=progress,
+                             timeout=timeout)
+
+
+def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Optional[Path],
+                  record: bool, executor_kind: str, domain_id: Optional[int],
+                  full_monitor: bool, extra_ros_args: Iterable[str], namespace: Optional[str],
+                  overrides: Optional[dict[str, list[Parameter]]],
+                  progress: Optional[Callable[[str], None]],
+                  timeout: Optional[float]) -> Optional[dict]:
     import rclpy
     from .exosystem_node import ExosystemNode
     from .plant_node import PlantNode
@@ -255,7 +318,9 @@ def run_lockstep(path: str, duration: float, *, run_dir: Optional[Path] = None,
     scenario = config.load_scenario(path)
     say = progress or (lambda text: None)
     context = Context()
-    rclpy.init(context=context, domain_id=domain_id)
+    signals = (SignalHandlerOptions.NO if threading.current_thread() is threading.main_thread()
+               else SignalHandlerOptions.ALL)
+    rclpy.init(context=context, domain_id=domain_id, signal_handler_options=signals)
     ros_args = ['--ros-args', '--params-file', str(path), *extra_ros_args]
     # Explicit overrides win over the params file (a -p value would lose to a node section).
     lockstep = [Parameter('timing', value='lockstep')]
@@ -284,7 +349,10 @@ def run_lockstep(path: str, duration: float, *, run_dir: Optional[Path] = None,
                               full=full_monitor, namespace=namespace)
         nodes.append(monitor)
         if record:
-            recorder, bag_note = _make_recorder(context, run_dir)
+            recorded = {'plant': {'duration': float(duration)}}
+            for section, params in (overrides or {}).items():
+                recorded.setdefault(section, {}).update({p.name: p.value for p in params})
+            recorder, bag_note = _make_recorder(context, run_dir, path, recorded)
             if recorder is not None:
                 nodes.append(recorder)
         executor = make_executor(context, executor_kind)
@@ -299,7 +367,8 @@ def run_lockstep(path: str, duration: float, *, run_dir: Optional[Path] = None,
                 return False
             return plant.endpoints_matched() and publishers_matched(loop_nodes)
 
-        if not spin_until(executor, ready, timeout=20.0):
+        if not spin_until(executor, lambda: ready() or stop.signum is not None,
+                          timeout=20.0):
             say('demo: warning: endpoints not all matched after 20 s; starting anyway '
                 '(the watchdog re-publishes lost steps)')
         n_steps = plant.last_step
@@ -307,12 +376,17 @@ def run_lockstep(path: str, duration: float, *, run_dir: Optional[Path] = None,
             f'({duration:g} s simulated), executor {executor_kind}, '
             f'bag {"on" if recorder is not None else "off"}')
         start = time.perf_counter()
-        plant.start()
+        if stop.signum is None:
+            plant.start()
         next_report = 0.1
         deadline = None if timeout is None else start + timeout
         interrupted = False
         try:
             while not plant.finished:
+                if stop.signum is not None:
+                    interrupted = True
+                    say(f'demo: {signal.Signals(stop.signum).name} received; closing')
+                    break
                 executor.spin_once(timeout_sec=0.1)
                 if plant.k >= next_report * n_steps:
                     wall = time.perf_counter() - start
@@ -372,6 +446,7 @@ def run_lockstep(path: str, duration: float, *, run_dir: Optional[Path] = None,
                         'internal_model_error': im_err},
             'monitor': monitor, 'plant_state': plant.state, 'regulator_state': reg.state,
             'steps': steps, 'wall_s': wall, 'completed': plant.finished and not interrupted,
+            'signal': stop.signum,
             'bag': bag_path, 'steps_per_s': steps / max(wall, 1e-9),
             'graph': {node.get_name(): node.get_subscriber_names_and_types_by_node(
                 node.get_name(), node.get_namespace()) for node in (exo, plant, reg)},
@@ -439,15 +514,18 @@ def _exosystem_states(scenario: config.Scenario, ks: np.ndarray, dt: float) -> n
     return out
 
 
-def _make_recorder(context: Context, run_dir: Optional[Path]) -> tuple[Any, str]:
+def _make_recorder(context: Context, run_dir: Optional[Path], scenario_path: str,
+                   overrides: dict[str, dict[str, Any]]) -> tuple[Any, str]:
     try:
+        from ..bag.loopbag import scenario_custom_data
         from .recorder_node import Recorder
     except ImportError as err:
         return None, f'not recorded (recorder not available: {err})'
     bag_dir = Path(run_dir or default_run_dir()) / 'bag'
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
     try:
-        recorder = Recorder(bag_path=str(bag_dir), context=context)
+        recorder = Recorder(bag_path=str(bag_dir), context=context,
+                            custom_data=scenario_custom_data(scenario_path, overrides))
     except Exception as err:  # noqa: B902 - the demo runs without a bag if it must
         return None, f'not recorded ({err})'
     message_info_compat(recorder)

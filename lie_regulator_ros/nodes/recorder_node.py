@@ -238,13 +238,15 @@ class Recorder(Node):
                  poll_period: Optional[float] = None, chunk_size: Optional[int] = None,
                  compression: Optional[str] = None, flush_period: Optional[float] = None,
                  history_depth: Optional[int] = None, drain_batch: Optional[int] = None,
-                 node_name: str = NODE_NAME,
+                 custom_data: Optional[Dict[str, str]] = None, node_name: str = NODE_NAME,
                  namespace: Optional[str] = None, context: Optional[Context] = None,
                  parameter_overrides: Optional[List[Parameter]] = None,
                  cli_args: Optional[List[str]] = None) -> None:
         """
         Declare and validate the parameters, open the bag and start polling the graph.
 
+        :param custom_data: extra ``custom_data`` entries of the bag metadata (str -> str),
+            e.g. the scenario a loop ran with (the demo stores it, see docs/bags.md).
         :raises RecorderConfigError: for an invalid parameter (the node is destroyed).
         :raises FileExistsError: if ``bag_path`` already holds a bag.
         """
@@ -273,7 +275,8 @@ class Recorder(Node):
             self._writer = BagWriter(
                 cfg['bag_path'], chunk_size=cfg['chunk_size'], compression=cfg['compression'],
                 flush_period=cfg['flush_period'],
-                custom_data={'recorder': 'lie_regulator_ros.recorder_node'})
+                custom_data={'recorder': 'lie_regulator_ros.recorder_node',
+                             **{str(k): str(v) for k, v in (custom_data or {}).items()}})
         except BaseException:
             super().destroy_node()
             raise
