@@ -21,6 +21,7 @@ import yaml
 
 from . import lie
 from .control.exosystem import constant_velocity_model, Exosystem, Harmonic, harmonic_exosystem
+from .control.input_checks import InputLimits
 from .control.measurements import MeasurementModel
 from .control.regulator import RegulatorConfig
 from .control.theorem1 import Gains
@@ -43,6 +44,7 @@ class ParamSpec:
     high: float = INF
     low_open: bool = False
     choices: tuple[str, ...] = ()
+    allow_inf: bool = False
 
     def range_text(self) -> str:
         """Describe the allowed values, for error messages and descriptors."""
@@ -50,12 +52,15 @@ class ParamSpec:
             return 'one of ' + ', '.join(self.choices)
         if self.kind == 'bool':
             return 'true or false'
+        if self.kind == 'string':
+            return 'any string'
         parts = []
         if self.low > -INF:
             parts.append(('> ' if self.low_open else '>= ') + f'{self.low:g}')
         if self.high < INF:
             parts.append(f'<= {self.high:g}')
-        return ' and '.join(parts) if parts else 'any finite value'
+        text = ' and '.join(parts) if parts else 'any finite value'
+        return text + ' (inf = no limit)' if self.allow_inf else text
 
 
 def _p(name, kind, default, description, **kw) -> ParamSpec:
@@ -135,6 +140,33 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         _p('diagnostics_period', 'double', 1.0,
            'ROS regulator node: period (s of ROS time) of the /diagnostics messages',
            low=0.0, low_open=True, high=3600.0),
+        _p('torque_limit', 'double_array', [],
+           'backstepping: per-axis bound |Gamma_a| <= limit_a (N m) of the torque command, '
+           '3 values; empty = none', low=0.0, low_open=True, allow_inf=True),
+        _p('rate_limit', 'double_array', [],
+           'kinematic: per-axis bound (rad/s) of the body-rate command, 3 values (general '
+           'mode: one per velocity component); empty = none', low=0.0, low_open=True,
+           allow_inf=True),
+        _p('anti_windup', 'bool', True,
+           'while the command saturates, the internal model follows its own dynamics '
+           '(no innovation)'),
+        _p('input_timeout', 'double', 0.05,
+           'a measurement whose last valid sample is older than this (s) is stale: the '
+           'regulator publishes the safe (zero) command; >= control_period', low=0.0,
+           low_open=True, high=3600.0),
+        _p('body_frame', 'string', 'base_link',
+           'frame_id required of the measured directions and the Imu; empty = not checked'),
+        _p('normalize_tolerance', 'double', 0.05,
+           'a measured direction whose norm differs from |y_i^r| by at most this fraction '
+           'is rescaled to |y_i^r|; beyond, it is rejected', low=0.0, low_open=True,
+           high=1.0),
+        _p('max_rate', 'double', 100.0,
+           'a measured |angular velocity| above this (rad/s) is rejected', low=0.0,
+           low_open=True, high=1e6),
+        _p('lockstep_deadline', 'double', 0.1,
+           'ROS regulator node, lockstep: wall time (s) from the first message of a step '
+           'until the step is decided with the inputs at hand (lost messages)', low=0.0,
+           low_open=True, high=60.0),
     ),
     'plant': (
         _p('model', 'string', 'auto',
@@ -225,7 +257,7 @@ def check_value(section: str, item: ParamSpec, value: Any) -> Any:
 
 
 def _check_range(where: str, item: ParamSpec, v: float) -> None:
-    ok = math.isfinite(v) and v <= item.high and (
+    ok = (math.isfinite(v) or (item.allow_inf and v == INF)) and v <= item.high and (
         v > item.low if item.low_open else v >= item.low)
     if not ok:
         raise ValueError(f'{where}: must be {item.range_text()}, got {v!r}')
@@ -375,7 +407,43 @@ def build_regulator(values: dict) -> RegulatorConfig:
         mode=mode, gains=Gains(values['k_p'], k_i, values['k_d']), internal_model=exo,
         measurements=meas, group=group, law=values['law'],
         command_prediction=values['command_prediction'],
-        inertia=_inertia('regulator.inertia', values['inertia']))
+        inertia=_inertia('regulator.inertia', values['inertia']),
+        command_limit=command_limit(values), anti_windup=values.get('anti_windup', True))
+
+
+def command_limit(values: dict) -> Optional[np.ndarray]:
+    """
+    Return the per-axis command bound of the active mode (None: no limit).
+
+    torque_limit bounds the backstepping torque, rate_limit the kinematic body rate (or the
+    general body velocity); both are checked (3 values, or tangent_dim for rate_limit in
+    mode general, or none) whichever mode is active.
+    """
+    group = lie.get_group(values['group'])
+    mode = values['mode']
+    rate_dim = group.tangent_dim if mode == 'general' else 3
+    limits = {}
+    for name, n in (('torque_limit', 3), ('rate_limit', rate_dim)):
+        flat = values.get(name, [])
+        if len(flat) not in (0, n):
+            raise ValueError(f'regulator.{name}: expected {n} values (one per axis) or none, '
+                             f'got {len(flat)}')
+        limits[name] = np.asarray(flat, dtype=float) if len(flat) else None
+    limit = limits['torque_limit' if mode == 'backstepping' else 'rate_limit']
+    if limit is None or np.all(np.isinf(limit)):
+        return None
+    return limit
+
+
+def build_input_limits(values: dict) -> InputLimits:
+    """Build the measurement acceptance limits from resolved 'regulator' values."""
+    timeout = values['input_timeout']
+    period = values['control_period']
+    if timeout < period * (1.0 - 1e-9):
+        raise ValueError(f'regulator.input_timeout: must be >= control_period ({period:g} s), '
+                         f'got {timeout!r}')
+    return InputLimits(normalize_tolerance=values['normalize_tolerance'],
+                       max_rate=values['max_rate'], timeout=timeout)
 
 
 @dataclass(frozen=True, eq=False)

@@ -348,3 +348,56 @@ class SampledRegulator:
         next_state = replace(state, attitude=X, last_rate=np.array(rate, dtype=float),
                              steps=state.steps + 1, last_command=raw)
         return command, next_state, StepInfo(cost, rate_error, omega_c, saturated=saturated)
+
+
+#: Input keys of :func:`safe_step` besides the direction indices 0 .. nu-1.
+RATE_KEY = 'imu'
+VELOCITY_KEY = 'velocity'
+ACCELERATION_KEY = 'acceleration'
+
+
+def guard_command(command: np.ndarray, limit: Optional[np.ndarray]) -> Optional[np.ndarray]:
+    """Return `command` clipped to `limit` (per axis), or None if it is not finite."""
+    c = np.asarray(command, dtype=float)
+    if not np.all(np.isfinite(c)):
+        return None
+    if limit is not None:
+        c = np.clip(c, -limit, limit)
+    return c
+
+
+def safe_step(regulator: SampledRegulator, state: RegulatorState, selection: object,
+              nu: int, dt: float, feedforward: bool = False
+              ) -> tuple[np.ndarray, RegulatorState, StepInfo, str]:
+    """
+    Run one step on a gate's selection, or the safe hold; never raises on bad data.
+
+    selection: an :class:`~.input_checks.Selection` with the directions under the keys
+    0 .. nu-1, the rate under RATE_KEY (and, for the feedforward baseline, VELOCITY_KEY and
+    ACCELERATION_KEY).  A selection that is not ok gives :meth:`SampledRegulator.hold`
+    (zero command, internal model propagated without innovation) with the selection's
+    reason; a law that raises or gives NaN/Inf also holds ('step_error',
+    'law_nonfinite').  The command returned is finite and within command_limit.  Returns
+    (command, next state, info, hold reason or '').
+    """
+    rate = selection.values.get(RATE_KEY)
+    if selection.ok:
+        try:
+            y = np.stack([selection.values[i] for i in range(nu)])
+            if feedforward:
+                command, nxt, info = regulator.step_feedforward(
+                    state, y, rate, dt, selection.values[VELOCITY_KEY],
+                    selection.values[ACCELERATION_KEY])
+            else:
+                command, nxt, info = regulator.step(state, y, rate, dt)
+            reason = 'law_nonfinite' if info.held else ''
+            command = guard_command(command, regulator.config.command_limit)
+            if command is not None:
+                return command, nxt, info, reason
+            reason = 'law_nonfinite'
+        except Exception:  # noqa: B902 - any failure of the law becomes a safe hold
+            reason = 'step_error'
+    else:
+        reason = selection.reason or 'no_data'
+    command, nxt, info = regulator.hold(state, rate, dt)
+    return command, nxt, info, reason

@@ -48,7 +48,9 @@ EXECUTORS = ('events', 'single')
 #: Executor used by the executables and the demo (measured faster, see docs/nodes.md).
 DEFAULT_EXECUTOR = 'events'
 #: Parameters that may change at run time (validated by the set-parameters callback).
-RUNTIME_PARAMETERS = frozenset({'k_p', 'k_i', 'k_d', 'diagnostics_period'})
+RUNTIME_PARAMETERS = frozenset({'k_p', 'k_i', 'k_d', 'diagnostics_period', 'torque_limit',
+                                'rate_limit', 'anti_windup', 'input_timeout',
+                                'normalize_tolerance', 'max_rate', 'lockstep_deadline'})
 WORLD_FRAME = 'world'
 BODY_FRAME = 'base_link'
 _DBL_MAX = sys.float_info.max
@@ -141,18 +143,9 @@ def runtime_parameter_check(section: str, accept: Callable[[dict[str, Any]], Non
     `accept(changes)` is called with the normalised values of a valid change; it may raise
     ValueError to refuse it (e.g. when a builder rejects the combination).
     """
-    specs = {item.name: item for item in config.node_parameters(section)}
-
     def callback(params: list[Parameter]) -> SetParametersResult:
-        changes = {}
         try:
-            for param in params:
-                item = specs.get(param.name)
-                if item is None:
-                    continue  # use_sim_time and other rclpy parameters
-                if param.name not in RUNTIME_PARAMETERS:
-                    raise ValueError(f'{section}.{param.name}: read-only at run time')
-                changes[param.name] = config.check_value(section, item, _plain(param.value))
+            changes = check_parameter_changes(section, params)
             if changes:
                 accept(changes)
         except ValueError as err:
@@ -160,6 +153,26 @@ def runtime_parameter_check(section: str, accept: Callable[[dict[str, Any]], Non
         return SetParametersResult(successful=True)
 
     return callback
+
+
+def check_parameter_changes(section: str, params: list[Parameter]) -> dict[str, Any]:
+    """
+    Validate a run-time change of table parameters; return {name: normalised value}.
+
+    Raises ValueError '<section>.<name>: read-only at run time' or the table's message
+    ('<section>.<name>: must be ..., got ...'); parameters outside the table (use_sim_time)
+    are skipped.
+    """
+    specs = {item.name: item for item in config.node_parameters(section)}
+    changes = {}
+    for param in params:
+        item = specs.get(param.name)
+        if item is None:
+            continue  # use_sim_time and other rclpy parameters
+        if param.name not in RUNTIME_PARAMETERS:
+            raise ValueError(f'{section}.{param.name}: read-only at run time')
+        changes[param.name] = config.check_value(section, item, _plain(param.value))
+    return changes
 
 
 # ------------------------------------------------------------------------------------ time
@@ -455,3 +468,22 @@ class LoopNode(Node):
     def setup(self) -> None:
         """Create publishers, subscriptions and timers (subclasses)."""
         raise NotImplementedError
+
+    def _apply_descriptors(self, parameter_list: list[Parameter],
+                           descriptors: dict[str, ParameterDescriptor],
+                           check_read_only: bool = True) -> SetParametersResult:
+        """
+        Check a run-time change against the table first, then rclpy's descriptors.
+
+        rclpy checks the descriptors (read-only, FloatingPointRange) before the
+        on-set-parameters callbacks and refuses with its own text; the table's check comes
+        first so that a refusal names '<section>.<name>' and the allowed values (open
+        bounds included), e.g. 'regulator.k_p: must be > 0 and <= 1e+06, got -2.0'.
+        Declarations (check_read_only False) go straight to rclpy.
+        """
+        if check_read_only and getattr(self, 'values', None) is not None:
+            try:
+                check_parameter_changes(self.SECTION, parameter_list)
+            except ValueError as err:
+                return SetParametersResult(successful=False, reason=str(err))
+        return super()._apply_descriptors(parameter_list, descriptors, check_read_only)

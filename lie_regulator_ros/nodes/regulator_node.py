@@ -12,19 +12,30 @@ instead of its internal model.  Publishes, stamped with the measurement time t_k
 * ``regulator/internal_model`` (std_msgs/Float64MultiArray): delta(t_k), the internal model
   state used at this step (not published in feedforward mode);
 * ``regulator/metrics`` (std_msgs/Float64MultiArray, layout label METRICS_LABEL):
-  [cost (1/2) sum w_i |e_i|^2, |Omega~| (NaN in kinematic mode), |command|];
+  [cost (1/2) sum w_i |e_i|^2, |Omega~| (NaN in kinematic mode), |command|] (cost NaN in
+  a safe hold);
 * ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every diagnostics_period s of ROS
-  time: the Assumption 1/3 checks (Assumption 3 failing is a WARN) and the loop status.
+  time (and of wall time while the loop is stalled): assumptions, inputs, actuators, loop.
 
-Lockstep: when the complete measurement set stamped t_k (all directions and the Imu) is in,
-:meth:`~lie_regulator_ros.control.regulator.SampledRegulator.step` runs once with dt =
-control_period; a repeated set re-publishes the cached command.  Real-time: a timer at
-control_period steps on the latest measurements with dt from the Imu stamps.
-A failing step is counted and logged (throttled); callbacks never raise.
+Every input goes through an :class:`~lie_regulator_ros.control.input_checks.InputGate`
+(frame, order, finiteness, norm, rate bound); a step uses the latest valid sample of each
+input if none is older than ``input_timeout``, else it is a safe hold (zero command,
+internal model without innovation: :func:`~lie_regulator_ros.control.regulator.safe_step`).
+States WAITING -> ACTIVE <-> SAFE_HOLD and every reason code: docs/safety.md.
+
+Lockstep: the regulator decides step k when every input stamped t_k is in (valid or not) or
+``lockstep_deadline`` s (wall) after the first of them; only the step after the last one
+can be next (a plant that insists on another step, re-publishing it, resynchronises the
+regulator with a fresh state); a repeated step re-publishes the cached command.  Real-time:
+a timer at control_period steps on the freshest valid inputs when a new Imu sample is in
+(dt from the Imu stamps), holds when an input is stale.  Callbacks never raise: an error
+is counted, logged (throttled) and, in a step, turned into a safe hold.
 """
 
+import time
 from typing import Any, Optional, Sequence
 
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_msgs.msg import KeyValue
@@ -32,6 +43,8 @@ from geometry_msgs.msg import TwistStamped
 from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
+from rclpy.clock import Clock as RclClock
+from rclpy.clock import ClockType
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64MultiArray
 from std_msgs.msg import MultiArrayDimension
@@ -39,8 +52,20 @@ from std_msgs.msg import MultiArrayDimension
 from .. import config
 from ..control.assumptions import check_assumption1
 from ..control.assumptions import check_assumption3
+from ..control.input_checks import DIRECTION
+from ..control.input_checks import HOLD_REASONS
+from ..control.input_checks import InputGate
+from ..control.input_checks import InputSpec
+from ..control.input_checks import RATE
+from ..control.input_checks import REASONS
+from ..control.input_checks import Selection
+from ..control.input_checks import VECTOR
+from ..control.regulator import ACCELERATION_KEY
+from ..control.regulator import guard_command
+from ..control.regulator import RATE_KEY
+from ..control.regulator import safe_step
 from ..control.regulator import SampledRegulator
-from .common import BODY_FRAME
+from ..control.regulator import VELOCITY_KEY
 from .common import command_qos
 from .common import direction_topic
 from .common import LOCKSTEP
@@ -54,18 +79,24 @@ from .common import runtime_parameter_check
 from .common import sensor_qos
 from .common import set_vector3
 from .common import stamp_to_ns
-from .common import Throttle
 from .common import vector3
+from .common import WORLD_FRAME
 
 METRICS_LABEL = 'cost,rate_error_norm,command_norm'
-#: Lockstep: incomplete measurement sets kept at most (older ones are dropped).
-MAX_PENDING_STEPS = 100
 #: Regulator mode -> (command topic, message type).
 COMMAND_TOPICS = {'backstepping': ('command/torque', WrenchStamped),
                   'kinematic': ('command/body_rate', TwistStamped)}
-_IMU = 'imu'
-_VEL = 'velocity'
-_ACC = 'acceleration'
+#: States of the regulator (docs/safety.md).
+WAITING = 'WAITING'
+ACTIVE = 'ACTIVE'
+SAFE_HOLD = 'SAFE_HOLD'
+#: Lockstep: Imu messages of one unexpected step that make the regulator resynchronise.
+RESYNC_VOTES = 2
+#: Seconds between two logs of the same kind (rclpy throttle_duration_sec).
+LOG_THROTTLE_S = 2.0
+_IMU = RATE_KEY
+_VEL = VELOCITY_KEY
+_ACC = ACCELERATION_KEY
 
 
 class RegulatorNode(LoopNode):
@@ -83,11 +114,10 @@ class RegulatorNode(LoopNode):
                 f"regulator.mode: the regulator node runs 'backstepping' or 'kinematic' on "
                 f"SO3, got '{mode}' (the general law runs in the simulator)")
         cfg = config.build_regulator(values)
+        limits = config.build_input_limits(values)
         self.mode = mode
         self.feedforward = values['feedforward']
         self.regulator = SampledRegulator(cfg)
-        self.state = self.regulator.initial_state(
-            attitude=config.vehicle_initial_pose(values))
         self.nu = cfg.measurements.y_ring.shape[0]
         self.assumption1 = check_assumption1(cfg.group, cfg.measurements)
         self.assumption3 = check_assumption3(cfg.measurements, cfg.gains.k_p)
@@ -95,39 +125,56 @@ class RegulatorNode(LoopNode):
             raise NodeConfigError(f'/**.reference_directions: {self.assumption1.message}')
         if not self.assumption3.ok:
             self.get_logger().warning(self.assumption3.message)
-        self.k = -1                       # last step computed
-        self.last_stamp_ns: Optional[int] = None
+        frame = values['body_frame']
+        norms = np.linalg.norm(cfg.measurements.y_ref, axis=1)
+        specs: dict[Any, InputSpec] = {
+            i: InputSpec(DIRECTION, f'direction {i}', float(norms[i]), frame)
+            for i in range(self.nu)}
+        specs[_IMU] = InputSpec(RATE, 'imu', 1.0, frame)
+        if self.feedforward:
+            specs[_VEL] = InputSpec(VECTOR, 'reference velocity', frame=WORLD_FRAME)
+            specs[_ACC] = InputSpec(VECTOR, 'reference acceleration', frame=WORLD_FRAME)
+        self.gate = InputGate(specs, limits)
+        self._keys = list(specs)
+        self.reset_state()
+        # Counters (totals since start; docs/safety.md).
         self.steps_done = 0
-        self.rejected = 0
+        self.holds = 0
+        self.hold_counts = {reason: 0 for reason in HOLD_REASONS}
         self.stale = 0
+        self.saturated = 0
+        self.fallback_steps = 0
+        self.deadline_steps = 0
+        self.resyncs = 0
         self.republished = 0
+        self.callback_errors = 0
+        self.skipped_ticks = 0
+        self.received = 0
         self.last_error = ''
         self.last_info = None
         self.last_command: Optional[np.ndarray] = None
-        self._pending: dict[int, dict[Any, np.ndarray]] = {}
-        self._latest: dict[Any, tuple[int, np.ndarray]] = {}
         self._cached_command = None
-        self._log_throttle = Throttle(2.0)
         self._diag_period_ns = int(values['diagnostics_period'] * 1e9)
-        self._next_diag_ns: Optional[int] = None
-        self._keys: list[Any] = list(range(self.nu)) + [_IMU]
-        if self.feedforward:
-            self._keys += [_VEL, _ACC]
+        self._last_diag_wall = time.monotonic()
+        self._last_step_wall = time.monotonic()
+        self._diag_snapshot = self._counters()
+        self._resync_step: Optional[int] = None
+        self._resync_votes = 0
 
         qos = sensor_qos(self.timing)
         self._subs = [
             self.create_subscription(Vector3Stamped, direction_topic('measurements', i),
-                                     lambda msg, i=i: self._on_input(i, msg, msg.vector), qos)
+                                     lambda msg, i=i: self.on_direction(i, msg), qos)
             for i in range(self.nu)]
-        self._subs.append(self.create_subscription(
-            Imu, 'imu', lambda msg: self._on_input(_IMU, msg, msg.angular_velocity), qos))
+        self._subs.append(self.create_subscription(Imu, 'imu', self.on_imu, qos))
         if self.feedforward:
             self._subs.append(self.create_subscription(
                 Vector3Stamped, 'reference/velocity',
-                lambda msg: self._on_input(_VEL, msg, msg.vector), qos))
+                lambda msg: self.on_vector(_VEL, msg), qos))
             self._subs.append(self.create_subscription(
                 Vector3Stamped, 'reference/acceleration',
-                lambda msg: self._on_input(_ACC, msg, msg.vector), qos))
+                lambda msg: self.on_vector(_ACC, msg), qos))
+        self._sub_of = dict(zip(self._keys, self._subs))
         topic, self._command_type = COMMAND_TOPICS[mode]
         self._pub_cmd = self.create_publisher(self._command_type, topic,
                                               command_qos(self.timing))
@@ -138,88 +185,268 @@ class RegulatorNode(LoopNode):
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', monitor_qos())
         self.add_on_set_parameters_callback(
             runtime_parameter_check(self.SECTION, self._apply_parameters))
-        if self.timing != LOCKSTEP:
+        steady = RclClock(clock_type=ClockType.STEADY_TIME)
+        self._diag_timer = self.create_timer(values['diagnostics_period'],
+                                             self._on_diag_timer, clock=steady)
+        if self.timing == LOCKSTEP:
+            self._deadline = self.create_timer(values['lockstep_deadline'],
+                                               self.on_deadline, clock=steady)
+            self._deadline.cancel()
+        else:
             self.ticker = RealtimeTicker(self.steps.dt_ns)
-            self._timer = self.create_timer(self.steps.dt, self._on_timer)
+            self._timer = self.create_timer(self.steps.dt, self.on_timer)
+        limit = cfg.command_limit
         self.get_logger().info(
             f'regulator: mode {mode}, law {cfg.law}, internal model '
             f'{values["internal_model"]} ({cfg.internal_model.state_dim} states)'
             + (', FEEDFORWARD baseline' if self.feedforward else '')
-            + f', timing {self.timing}, dt {self.steps.dt} s')
+            + f', timing {self.timing}, dt {self.steps.dt} s, input_timeout '
+            f'{limits.timeout} s, command limit '
+            + ('none' if limit is None else str(limit.tolist())))
+
+    def reset_state(self) -> None:
+        """Start afresh: internal model delta = 0, attitude estimate X(0), no input kept."""
+        self.state = self.regulator.initial_state(
+            attitude=config.vehicle_initial_pose(self.values))
+        self.gate.reset()
+        self.k = -1                       # last step decided
+        self._pending_step: Optional[int] = None
+        self._received: set = set()
+        self._decided_keys: set = set()
+        self._last_ref_ns: Optional[int] = None
+        self._last_imu_ns: Optional[int] = None
+        self.run_state = WAITING
+        self.hold_reason = ''
+        self.hold_detail = ''
+        self._any_input = False
+        self._next_diag_ns: Optional[int] = None     # ROS time of the next diagnostics
+        if hasattr(self, '_deadline'):
+            self._deadline.cancel()
+
+    @property
+    def rejected(self) -> int:
+        """Return the number of rejected inputs plus callback errors."""
+        return self.gate.rejected + self.callback_errors
 
     # ---------------------------------------------------------------------- parameters
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
-        """Rebuild the regulator with new gains (raises ValueError to refuse)."""
+        """Rebuild the regulator with new gains or limits, keeping its state (or refuse)."""
         values = {**self.values, **changes}
         cfg = config.build_regulator(values)
+        limits = config.build_input_limits(values)
         self.values = values
         self.regulator = SampledRegulator(cfg)
+        self.gate.limits = limits
         self.assumption3 = check_assumption3(cfg.measurements, cfg.gains.k_p)
         self._diag_period_ns = int(values['diagnostics_period'] * 1e9)
+        if 'diagnostics_period' in changes:
+            self._diag_timer.timer_period_ns = int(values['diagnostics_period'] * 1e9)
+        if 'lockstep_deadline' in changes and self.timing == LOCKSTEP:
+            self._deadline.timer_period_ns = int(values['lockstep_deadline'] * 1e9)
+            self._deadline.cancel()
+            if self._pending_step is not None:
+                self._deadline.reset()
         self.get_logger().info(f'regulator: parameters changed: {changes}')
 
     # ------------------------------------------------------------------------- inputs
-    def _on_input(self, key: Any, msg: Any, vec: Any) -> None:
-        try:
-            value = vector3(vec)
-            stamp_ns = stamp_to_ns(msg.header.stamp)
-            if self.timing != LOCKSTEP:
-                self._latest[key] = (stamp_ns, value)
-                return
-            k = self.steps.step_of(msg.header.stamp)
-            if k is None or k < self.k:
-                self.stale += 1
-                return
-            if k == self.k:
-                # A repeated set (watchdog): re-publish the cached command once per set.
-                if key == _IMU and self._cached_command is not None:
-                    self.republished += 1
-                    self._pub_cmd.publish(self._cached_command)
-                return
-            slot = self._pending.setdefault(k, {})
-            slot[key] = value
-            if len(self._pending) > MAX_PENDING_STEPS:      # incomplete sets: keep the newest
-                del self._pending[min(self._pending)]
-            if len(slot) == len(self._keys):
-                for old in [j for j in self._pending if j <= k]:
-                    del self._pending[old]
-                self._step(k, slot, self.steps.dt)
-        except Exception as err:  # noqa: B902 - a callback must never raise
-            self._reject(f'input {key}: {err}')
+    def on_direction(self, i: int, msg: Vector3Stamped) -> None:
+        """Take measurement direction i (never raises)."""
+        self._on_input(i, msg, 'vector')
 
-    def _reject(self, reason: str) -> None:
-        self.rejected += 1
-        self.last_error = reason
-        if self._log_throttle():
-            self.get_logger().error(f'regulator: {reason} ({self.rejected} rejected so far)')
+    def on_imu(self, msg: Imu) -> None:
+        """Take an Imu sample: its angular velocity (never raises)."""
+        self._on_input(_IMU, msg, 'angular_velocity')
+
+    def on_vector(self, key: str, msg: Vector3Stamped) -> None:
+        """Take the reference velocity or acceleration (feedforward; never raises)."""
+        self._on_input(key, msg, 'vector')
+
+    def _on_input(self, key: Any, msg: Any, field: str) -> None:
+        try:
+            self.received += 1
+            value = vector3(getattr(msg, field))
+            stamp_ns = stamp_to_ns(msg.header.stamp)
+            frame_id = msg.header.frame_id
+            self._any_input = True
+            if self.timing != LOCKSTEP:
+                verdict = self.gate.offer(key, value, stamp_ns, frame_id,
+                                          now_ns=self.get_clock().now().nanoseconds)
+                if not verdict.ok and verdict.reason != 'duplicate':
+                    self._log_rejection()
+                return
+            self._lockstep_input(key, msg.header.stamp, value, stamp_ns, frame_id)
+        except Exception as err:  # noqa: B902 - a callback must never raise
+            self._callback_error(f'input {key}', err)
+
+    def _lockstep_input(self, key: Any, stamp: TimeMsg, value: np.ndarray, stamp_ns: int,
+                        frame_id: str) -> None:
+        """Sequence one lockstep input (docs/safety.md, 'Lockstep')."""
+        j = self.steps.step_of(stamp)
+        if j is None:
+            self.gate.reject(key, 'off_grid', f'stamp {stamp_ns / 1e9:.9f} s is not on the '
+                             'step grid start_time + k control_period')
+            self._log_rejection()
+            return
+        if self.k >= 0 and j == self.k:
+            if key not in self._decided_keys:
+                self.gate.reject(key, 'late', f'step {j} was decided without it '
+                                 '(lockstep_deadline)')
+                self._log_rejection()
+            if key == _IMU and self._cached_command is not None:
+                # A repeated set (the plant's watchdog): re-publish the cached command.
+                self.republished += 1
+                self._pub_cmd.publish(self._cached_command)
+            return
+        if self._pending_step is not None:
+            expected = self._pending_step
+        else:
+            expected = self.k + 1 if self.k >= 0 else j
+        if j != expected:
+            reason = 'future' if j > expected else 'out_of_order'
+            self.gate.reject(key, reason, f'step {j} while step {expected} is expected')
+            self._log_rejection()
+            if key == _IMU and self._vote_resync(j):
+                self._lockstep_input(key, stamp, value, stamp_ns, frame_id)
+            return
+        if self._pending_step is None:
+            self._pending_step = j
+            self._deadline.reset()
+        self._received.add(key)
+        verdict = self.gate.offer(key, value, stamp_ns, frame_id)
+        if not verdict.ok and verdict.reason != 'duplicate':
+            self._log_rejection()
+        if len(self._received) == len(self._keys):
+            self._decide()
+
+    def _vote_resync(self, j: int) -> bool:
+        """Count an Imu of unexpected step j; resynchronise to j when the plant insists."""
+        if self._resync_step != j:
+            self._resync_step, self._resync_votes = j, 0
+        self._resync_votes += 1
+        if self._resync_votes < RESYNC_VOTES:
+            return False
+        self.resyncs += 1
+        self.get_logger().warning(
+            f'regulator: the plant keeps sending step {j} while step '
+            f'{self._pending_step if self._pending_step is not None else self.k + 1} is '
+            f'expected: resynchronising with a fresh internal model ({self.resyncs} so far)')
+        self.reset_state()
+        self.k = j - 1
+        self._resync_step, self._resync_votes = None, 0
+        return True
+
+    def on_deadline(self) -> None:
+        """Lockstep deadline: decide the pending step with the inputs at hand."""
+        try:
+            self._deadline.cancel()
+            self._take_queued()
+            if self._pending_step is not None:
+                self.deadline_steps += 1
+                self._decide()
+        except Exception as err:  # noqa: B902 - a callback must never raise
+            self._callback_error('deadline', err)
+
+    def _take_queued(self) -> None:
+        """
+        Take the messages already queued on the inputs still missing, before a deadline.
+
+        The executor may run the deadline timer before message events that arrived earlier
+        (e.g. after the process was descheduled); what is in the queue is not lost.
+        """
+        fields = {_IMU: 'angular_velocity'}
+        for key in self._keys:
+            sub = self._sub_of.get(key)
+            while self._pending_step is not None and key not in self._received \
+                    and sub is not None:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, False)
+                if taken is None:
+                    break
+                self._on_input(key, taken[0], fields.get(key, 'vector'))
+
+    def _decide(self) -> None:
+        """Decide the pending lockstep step (complete set or deadline)."""
+        self._deadline.cancel()
+        k = self._pending_step
+        self._decided_keys, self._received = self._received, set()
+        self._pending_step = None
+        now_ns = self.steps.ns(k)
+        self._run_step(k, self.gate.select(now_ns), self.steps.dt, self.steps.stamp(k),
+                       now_ns)
+
+    def on_timer(self) -> None:
+        """Real-time tick: step on the freshest valid inputs, or hold (never raises)."""
+        try:
+            now_ns = self.get_clock().now().nanoseconds
+            self.ticker.due(now_ns, max(self.k, 0))
+            if not self._any_input:
+                return                          # WAITING: nothing received yet
+            selection = self.gate.select(now_ns)
+            if selection.ok:
+                imu_ns = self.gate.latest(_IMU)[0]
+                if imu_ns == self._last_imu_ns:
+                    self.skipped_ticks += 1     # no new Imu: the plant holds the command
+                    return
+                self._last_imu_ns = ref_ns = imu_ns
+            else:
+                ref_ns = now_ns
+            dt0 = self.steps.dt
+            if self._last_ref_ns is None:
+                dt = dt0
+            else:
+                # Bounded, and quantised to dt0/100 (the internal model caches expm per dt).
+                raw = min(max((ref_ns - self._last_ref_ns) / 1e9, 0.0),
+                          self.gate.limits.timeout + dt0)
+                dt = round(raw / dt0 * 100.0) * dt0 / 100.0
+            self._last_ref_ns = ref_ns
+            self._run_step(self.k + 1, selection, dt, ns_to_stamp(ref_ns), ref_ns)
+        except Exception as err:  # noqa: B902 - a callback must never raise
+            self._callback_error('timer', err)
 
     # --------------------------------------------------------------------------- step
-    def _step(self, k: int, inputs: dict[Any, np.ndarray], dt: float,
-              stamp=None) -> None:
-        """Run one regulator step on a complete input set and publish the outputs."""
-        y = np.stack([inputs[i] for i in range(self.nu)])
-        rate = inputs[_IMU]
+    def _run_step(self, k: int, selection: Selection, dt: float, stamp: TimeMsg,
+                  now_ns: int) -> None:
+        """Run one step (or the safe hold) and publish its outputs."""
         delta = self.state.delta
-        try:
-            if self.feedforward:
-                command, state, info = self.regulator.step_feedforward(
-                    self.state, y, rate, dt, inputs[_VEL], inputs[_ACC])
-            else:
-                command, state, info = self.regulator.step(self.state, y, rate, dt)
-            if not np.all(np.isfinite(command)):
-                raise FloatingPointError(f'non-finite command {command.tolist()}')
-        except Exception as err:  # noqa: B902 - a callback must never raise
-            self._reject(f'step {k}: {err}')
-            return
+        command, state, info, reason = safe_step(self.regulator, self.state, selection,
+                                                 self.nu, dt, self.feedforward)
         self.state = state
         self.k = k
         self.steps_done += 1
         self.last_info = info
+        self._last_step_wall = time.monotonic()
+        if self.steps_done == 1:
+            self.get_logger().info(f'regulator: first step k = {k} (t = {stamp_to_ns(stamp)} '
+                                   'ns) with a fresh internal model')
+        if reason:
+            self.holds += 1
+            self.hold_counts[reason] = self.hold_counts.get(reason, 0) + 1
+            if reason in ('stale', 'no_data'):
+                self.stale += 1
+            detail = selection.detail if reason in ('stale', 'no_data') else {
+                'law_nonfinite': 'the law gave NaN or Inf', 'step_error': 'the law raised'
+            }.get(reason, reason)
+            if self.run_state != SAFE_HOLD or self.hold_reason != reason:
+                self.get_logger().warning(
+                    f'regulator: SAFE_HOLD at step {k} ({reason}: {detail}); publishing the '
+                    'zero command', throttle_duration_sec=LOG_THROTTLE_S)
+            self.run_state, self.hold_reason, self.hold_detail = SAFE_HOLD, reason, detail
+        else:
+            if self.run_state == SAFE_HOLD:
+                self.get_logger().info(f'regulator: ACTIVE again at step {k} after a safe '
+                                       f'hold ({self.hold_reason})',
+                                       throttle_duration_sec=LOG_THROTTLE_S)
+            self.run_state, self.hold_reason, self.hold_detail = ACTIVE, '', ''
+            if selection.fallback:
+                self.fallback_steps += 1
+        if info.saturated:
+            self.saturated += 1
+        checked = guard_command(command, self.regulator.config.command_limit)
+        command = np.zeros(3) if checked is None else checked
         self.last_command = command
-        stamp = stamp if stamp is not None else self.steps.stamp(k)
         msg = self._command_type()
         msg.header.stamp = stamp
-        msg.header.frame_id = BODY_FRAME
+        msg.header.frame_id = self.values['body_frame'] or 'base_link'
         set_vector3(msg.wrench.torque if self.mode == 'backstepping' else msg.twist.angular,
                     command)
         self._cached_command = msg
@@ -234,67 +461,159 @@ class RegulatorNode(LoopNode):
                     else float('nan'))
         mmsg = Float64MultiArray()
         mmsg.layout.dim = [MultiArrayDimension(label=METRICS_LABEL, size=3, stride=3)]
-        mmsg.data = [info.cost, rate_err, float(np.linalg.norm(command))]
+        mmsg.data = [float(info.cost), rate_err, float(np.linalg.norm(command))]
         self._pub_metrics.publish(mmsg)
-        now_ns = stamp_to_ns(stamp)
         if self._next_diag_ns is None or now_ns >= self._next_diag_ns:
             self._next_diag_ns = now_ns + self._diag_period_ns
             self.publish_diagnostics(stamp)
 
-    def _on_timer(self) -> None:
-        try:
-            self.ticker.due(self.get_clock().now().nanoseconds, max(self.k, 0))
-            imu = self._latest.get(_IMU)
-            if imu is None or (self.last_stamp_ns is not None and imu[0] <= self.last_stamp_ns) \
-                    or any(key not in self._latest for key in self._keys):
-                self.stale += 1        # no new measurement this period: hold the command
-                return
-            stamp_ns = imu[0]
-            dt = (self.steps.dt if self.last_stamp_ns is None
-                  else (stamp_ns - self.last_stamp_ns) / 1e9)
-            self.last_stamp_ns = stamp_ns
-            inputs = {key: self._latest[key][1] for key in self._keys}
-            self._step(self.k + 1, inputs, dt, stamp=ns_to_stamp(stamp_ns))
-        except Exception as err:  # noqa: B902 - a callback must never raise
-            self._reject(f'timer: {err}')
+    # ------------------------------------------------------------------------- errors
+    def _log_rejection(self) -> None:
+        self.get_logger().warning(
+            f'regulator: input rejected: {self.gate.last_rejection} '
+            f'({self.gate.rejected} rejected so far)', throttle_duration_sec=LOG_THROTTLE_S)
+
+    def _callback_error(self, where: str, err: BaseException) -> None:
+        self.callback_errors += 1
+        self.last_error = f'{where}: {type(err).__name__}: {err}'
+        self.get_logger().error(f'regulator: {self.last_error} ({self.callback_errors} '
+                                'callback errors so far)', throttle_duration_sec=LOG_THROTTLE_S)
 
     # ---------------------------------------------------------------------- diagnostics
-    def publish_diagnostics(self, stamp=None) -> None:
-        """Publish the assumption checks and the loop status on /diagnostics."""
+    def _counters(self) -> dict[str, int]:
+        return {'steps': self.steps_done, 'rejected': self.gate.rejected,
+                'saturated': self.saturated, 'fallback': self.fallback_steps,
+                'holds': self.holds, 'errors': self.callback_errors}
+
+    def _on_diag_timer(self) -> None:
+        """Publish diagnostics by wall time when the loop is stalled (no step for a period)."""
+        try:
+            now, period = time.monotonic(), self._diag_period_ns / 1e9
+            if now - self._last_step_wall >= period and \
+                    now - self._last_diag_wall >= 0.9 * period:
+                self.publish_diagnostics(self.get_clock().now().to_msg())
+        except Exception as err:  # noqa: B902 - a callback must never raise
+            self._callback_error('diagnostics', err)
+
+    def publish_diagnostics(self, stamp: Optional[TimeMsg] = None) -> None:
+        """Publish the assumptions, inputs, actuators and loop statuses on /diagnostics."""
         name = self.get_fully_qualified_name()
         arr = DiagnosticArray()
         arr.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
-        level = DiagnosticStatus.OK
-        if not self.assumption3.ok:
-            level = DiagnosticStatus.WARN
-        assumptions = DiagnosticStatus(
-            level=level, name=f'{name}: assumptions', hardware_id='lie_regulator_ros',
-            message=(self.assumption3.message if not self.assumption3.ok
-                     else 'Assumptions 1 and 3 hold'),
+        now = self._counters()
+        last = self._diag_snapshot
+        since = {key: now[key] - last[key] for key in now}
+        self._diag_snapshot = now
+        self._last_diag_wall = time.monotonic()
+        arr.status = [self._assumptions_status(name), self._inputs_status(name, since),
+                      self._actuator_status(name, since), self._loop_status(name, since)]
+        self._pub_diag.publish(arr)
+
+    def _assumptions_status(self, name: str) -> DiagnosticStatus:
+        ok = self.assumption3.ok
+        return DiagnosticStatus(
+            level=DiagnosticStatus.OK if ok else DiagnosticStatus.WARN,
+            name=f'{name}: assumptions', hardware_id='lie_regulator_ros',
+            message='Assumptions 1 and 3 hold' if ok else self.assumption3.message,
             values=[KeyValue(key='assumption1', value=self.assumption1.message),
                     KeyValue(key='assumption3', value=self.assumption3.message)])
+
+    def _inputs_status(self, name: str, since: dict[str, int]) -> DiagnosticStatus:
+        gate = self.gate
+        counts = {r: c for r, c in gate.counts.items() if c}
+        if self.run_state == SAFE_HOLD and self.hold_reason in ('stale', 'no_data'):
+            level, message = DiagnosticStatus.ERROR, f'{self.hold_reason}: {self.hold_detail}'
+        elif since['rejected'] or since['fallback']:
+            level = DiagnosticStatus.WARN
+            message = (f'{since["rejected"]} inputs rejected and {since["fallback"]} steps on '
+                       f'an earlier sample in the last period; last: {gate.last_rejection}')
+        elif self.run_state == WAITING:
+            level, message = DiagnosticStatus.WARN, 'waiting for the first input'
+        else:
+            level, message = DiagnosticStatus.OK, 'all inputs valid and fresh'
+        values = [KeyValue(key='rejected', value=str(gate.rejected))]
+        values += [KeyValue(key=f'rejected_{reason}', value=str(gate.counts.get(reason, 0)))
+                   for reason in REASONS]
+        values += [KeyValue(key='rejected_by_reason', value=str(counts)),
+                   KeyValue(key='duplicates', value=str(gate.duplicates)),
+                   KeyValue(key='fallback_steps', value=str(self.fallback_steps)),
+                   KeyValue(key='last_rejection', value=gate.last_rejection),
+                   KeyValue(key='input_timeout', value=f'{gate.limits.timeout:g}')]
+        if self.k >= 0 or self.timing != LOCKSTEP:
+            now_ns = (self.steps.ns(self.k) if self.timing == LOCKSTEP
+                      else self.get_clock().now().nanoseconds)
+            for key, spec in gate.specs.items():
+                sample = gate.latest(key)
+                age = 'none' if sample is None else f'{(now_ns - sample[0]) / 1e9:.6g}'
+                values.append(KeyValue(key=f'age_{spec.label.replace(" ", "_")}', value=age))
+        return DiagnosticStatus(level=level, name=f'{name}: inputs',
+                                hardware_id='lie_regulator_ros', message=message,
+                                values=values)
+
+    def _actuator_status(self, name: str, since: dict[str, int]) -> DiagnosticStatus:
+        limit = self.regulator.config.command_limit
+        what = 'torque_limit' if self.mode == 'backstepping' else 'rate_limit'
+        if since['saturated']:
+            level = DiagnosticStatus.WARN
+            message = (f'command saturated in {since["saturated"]} of {since["steps"]} steps '
+                       f'of the last period ({what} {limit.tolist()})')
+        else:
+            level = DiagnosticStatus.OK
+            message = 'no saturation' if limit is not None else f'no limit ({what} empty)'
+        values = [KeyValue(key='saturated_steps', value=str(self.saturated)),
+                  KeyValue(key=what, value='none' if limit is None else str(limit.tolist())),
+                  KeyValue(key='anti_windup',
+                           value=str(self.regulator.config.anti_windup).lower())]
+        if self.last_command is not None:
+            values.append(KeyValue(key='command',
+                                   value=str([round(float(c), 9) for c in self.last_command])))
+        return DiagnosticStatus(level=level, name=f'{name}: actuators',
+                                hardware_id='lie_regulator_ros', message=message,
+                                values=values)
+
+    def _loop_status(self, name: str, since: dict[str, int]) -> DiagnosticStatus:
         info = self.last_info
-        loop_level = DiagnosticStatus.OK if self.rejected == 0 else DiagnosticStatus.WARN
-        values = [KeyValue(key='mode', value=self.mode),
+        if self.run_state == SAFE_HOLD:
+            level = DiagnosticStatus.ERROR
+            message = f'SAFE_HOLD ({self.hold_reason}: {self.hold_detail})'
+        elif self.run_state == WAITING:
+            level, message = DiagnosticStatus.WARN, 'WAITING for the first input'
+        elif since['errors'] or since['rejected'] or since['holds']:
+            level = DiagnosticStatus.WARN
+            message = (f'ACTIVE; last period: {since["holds"]} safe holds, '
+                       f'{since["rejected"]} inputs rejected, {since["errors"]} callback '
+                       f'errors' + (f'; last error: {self.last_error}' if self.last_error
+                                    else ''))
+        else:
+            level, message = DiagnosticStatus.OK, 'ACTIVE: regulating'
+        values = [KeyValue(key='state', value=self.run_state),
+                  KeyValue(key='hold_reason', value=self.hold_reason),
+                  KeyValue(key='mode', value=self.mode),
                   KeyValue(key='feedforward', value=str(self.feedforward).lower()),
                   KeyValue(key='timing', value=self.timing),
                   KeyValue(key='steps', value=str(self.steps_done)),
+                  KeyValue(key='holds', value=str(self.holds)),
+                  KeyValue(key='holds_by_reason', value=str(
+                      {r: c for r, c in self.hold_counts.items() if c})),
                   KeyValue(key='rejected', value=str(self.rejected)),
-                  KeyValue(key='stale', value=str(self.stale))]
+                  KeyValue(key='stale', value=str(self.stale)),
+                  KeyValue(key='deadline_steps', value=str(self.deadline_steps)),
+                  KeyValue(key='resyncs', value=str(self.resyncs)),
+                  KeyValue(key='callback_errors', value=str(self.callback_errors))]
         if info is not None:
             values.append(KeyValue(key='cost', value=f'{info.cost:.6g}'))
             if info.rate_error is not None:
                 values.append(KeyValue(key='rate_error_norm',
                                        value=f'{float(np.linalg.norm(info.rate_error)):.6g}'))
+        if self.last_command is not None:
+            values.append(KeyValue(key='command_norm',
+                                   value=f'{float(np.linalg.norm(self.last_command)):.6g}'))
         if self.timing != LOCKSTEP:
             values.append(KeyValue(key='missed_periods', value=str(self.ticker.missed)))
-        loop = DiagnosticStatus(
-            level=loop_level, name=f'{name}: loop', hardware_id='lie_regulator_ros',
-            message=('regulating' if self.rejected == 0
-                     else f'{self.rejected} inputs rejected; last: {self.last_error}'),
-            values=values)
-        arr.status = [assumptions, loop]
-        self._pub_diag.publish(arr)
+            values.append(KeyValue(key='skipped_ticks', value=str(self.skipped_ticks)))
+        return DiagnosticStatus(level=level, name=f'{name}: loop',
+                                hardware_id='lie_regulator_ros', message=message,
+                                values=values)
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:
