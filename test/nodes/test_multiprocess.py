@@ -61,7 +61,9 @@ def test_three_processes_converge_and_exit_cleanly(ros_context, ros_env):
                                           stderr=subprocess.STDOUT, text=True)
         start = time.monotonic()
         first = None
-        while n not in monitor.truth and time.monotonic() - start < 240.0:
+        # truth (plant) and reference (exosystem) come from different processes: wait for both
+        while (n not in monitor.truth or n not in monitor.reference) \
+                and time.monotonic() - start < 240.0:
             executor.spin_once(timeout_sec=0.1)
             if first is None and monitor.truth:
                 first = time.monotonic()
