@@ -199,6 +199,10 @@ class SampledRegulator:
                                cfg.measurements.weights, cfg.inertia,
                                coning=cfg.attitude_propagation == 'coning')
         object.__setattr__(self, '_kernel', kernel)
+        # Hot-path constants of _output (the config is frozen).
+        object.__setattr__(self, '_linear_prediction', cfg.command_prediction == 'linear')
+        object.__setattr__(self, '_limit', None if cfg.command_limit is None
+                           else cfg.command_limit.tolist())
 
     def initial_state(self, attitude: Optional[np.ndarray] = None,
                       delta: Optional[np.ndarray] = None) -> RegulatorState:
@@ -272,13 +276,13 @@ class SampledRegulator:
     def _output(self, raw: list, last: Optional[np.ndarray]) -> tuple[list, bool]:
         """Apply the command prediction and the per-axis saturation to the law's output."""
         cfg = self.config
-        if cfg.command_prediction == 'linear' and last is not None:
+        if self._linear_prediction and last is not None:
             out = [1.5 * r - 0.5 * p for r, p in zip(raw, last.tolist())]
         else:
             out = raw
-        if cfg.command_limit is None:
+        lim = self._limit
+        if lim is None:
             return out, False
-        lim = cfg.command_limit.tolist()
         saturated = any(abs(c) > m for c, m in zip(out, lim))
         return [min(max(c, -m), m) for c, m in zip(out, lim)], saturated
 
@@ -300,12 +304,14 @@ class SampledRegulator:
             delta_next = prod[6:]
         else:
             delta_next = prod[6:] + G @ np.array(beta)
+        # One allocation for the five (3,) outputs; read-only since rows share a buffer.
+        arrays = np.array([out, command, rate_l, omega_c, rate_error or omega_c])
+        arrays.setflags(write=False)
         next_state = RegulatorState(delta_next, np.array(R).reshape(3, 3),
-                                    np.array(rate_l), state.steps + 1, np.array(command))
-        return (np.array(out), next_state,
-                StepInfo(cost, None if rate_error is None else np.array(rate_error),
-                         np.array(omega_c) if rate_error is not None else None,
-                         saturated=saturated))
+                                    arrays[2], state.steps + 1, arrays[1])
+        return (arrays[0], next_state,
+                StepInfo(cost, None if rate_error is None else arrays[4],
+                         None if rate_error is None else arrays[3], saturated=saturated))
 
     def hold(self, state: RegulatorState, rate: Optional[np.ndarray], dt: float
              ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
