@@ -83,27 +83,51 @@ class Exosystem:
         """Inertial velocity vrp(U_d) = C w; w (..., m) -> (..., k)."""
         return w @ self.C_T
 
+    def _spectrum(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return (mu, U) with i S = U diag(mu) U^H (Hermitian, so U is unitary)."""
+        spec = self._cache.get('spectrum')
+        if spec is None:
+            spec = self._cache['spectrum'] = np.linalg.eigh(1j * self.S)
+        return spec
+
+    def _cached(self, key: tuple, build) -> np.ndarray:
+        # Real-time callers use many slightly different dt: keep the cache bounded.
+        value = self._cache.get(key)
+        if value is None:
+            if len(self._cache) > 64:
+                spectrum = self._cache.get('spectrum')
+                self._cache.clear()
+                if spectrum is not None:
+                    self._cache['spectrum'] = spectrum
+            value = self._cache[key] = build()
+        return value
+
     def transition(self, dt: float) -> np.ndarray:
-        """Exact transition matrix Phi = expm(S dt), (m, m); cached per dt."""
-        key = ('phi', float(dt))
-        phi = self._cache.get(key)
-        if phi is None:
-            phi = scipy.linalg.expm(self.S * dt)
-            self._cache[key] = phi
-        return phi
+        """
+        Return the exact transition matrix Phi = expm(S dt), (m, m); cached per dt.
+
+        Computed in closed form from the spectrum of the skew S (S = U diag(-i mu) U^H):
+        Phi = Re(U diag(exp(-i mu dt)) U^H), ~20 us for m = 18 instead of a Pade expm.
+        """
+        def build() -> np.ndarray:
+            mu, U = self._spectrum()
+            return ((U * np.exp(-1j * mu * dt)) @ U.conj().T).real
+        return self._cached(('phi', float(dt)), build)
 
     def zoh_input_matrix(self, dt: float) -> np.ndarray:
-        """Return Psi = int_0^dt expm(S tau) d tau, (m, m): exact zero-order-hold input gain."""
-        key = ('psi', float(dt))
-        psi = self._cache.get(key)
-        if psi is None:
-            m = self.state_dim
-            aug = np.zeros((2 * m, 2 * m))
-            aug[:m, :m] = self.S
-            aug[:m, m:] = np.eye(m)
-            psi = scipy.linalg.expm(aug * dt)[:m, m:]
-            self._cache[key] = psi
-        return psi
+        """
+        Return Psi = int_0^dt expm(S tau) d tau, (m, m): exact zero-order-hold input gain.
+
+        Psi = Re(U diag(f(mu)) U^H) with f = (exp(-i mu dt) - 1) / (-i mu), f = dt at mu = 0.
+        """
+        def build() -> np.ndarray:
+            mu, U = self._spectrum()
+            lam = -1j * mu
+            small = np.abs(mu) * dt < 1e-8
+            f = np.where(small, dt + lam * dt * dt / 2.0,
+                         np.expm1(lam * dt) / np.where(small, 1.0, lam))
+            return ((U * f) @ U.conj().T).real
+        return self._cached(('psi', float(dt)), build)
 
     def state_at(self, t: float | np.ndarray) -> np.ndarray:
         """Exact w(t) = expm(S t) w0; t scalar or (T,) -> (m,) or (T, m)."""

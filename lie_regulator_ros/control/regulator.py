@@ -275,7 +275,6 @@ class SampledRegulator:
 
     def _output(self, raw: list, last: Optional[np.ndarray]) -> tuple[list, bool]:
         """Apply the command prediction and the per-axis saturation to the law's output."""
-        cfg = self.config
         if self._linear_prediction and last is not None:
             out = [1.5 * r - 0.5 * p for r, p in zip(raw, last.tolist())]
         else:

@@ -194,6 +194,7 @@ class RegulatorNode(LoopNode):
             self._deadline.cancel()
         else:
             self.ticker = RealtimeTicker(self.steps.dt_ns)
+            self._tick = 0                  # timer period index (ticker.due's 'current')
             self._timer = self.create_timer(self.steps.dt, self.on_timer)
         limit = cfg.command_limit
         self.get_logger().info(
@@ -378,7 +379,7 @@ class RegulatorNode(LoopNode):
         """Real-time tick: step on the freshest valid inputs, or hold (never raises)."""
         try:
             now_ns = self.get_clock().now().nanoseconds
-            self.ticker.due(now_ns, max(self.k, 0))
+            self._tick = self.ticker.due(now_ns, self._tick)
             if not self._any_input:
                 return                          # WAITING: nothing received yet
             selection = self.gate.select(now_ns)

@@ -1,0 +1,376 @@
+"""
+Benchmark: the ROS loop in real time at 500 Hz and 1 kHz (``timing: realtime``).
+
+The three console scripts (``exosystem_node``, ``plant_node``, ``regulator_node``, each its
+own process, EventsExecutor) run the paper backstepping scenario with ``-p
+timing:=realtime -p control_period:=<dt>``; a monitor node in this process (EventsExecutor)
+subscribes, with the rmw message info, to ``imu`` and ``reference/attitude`` (sensor-data
+QoS, as published), ``command/torque`` (reliable) and ``/diagnostics``.  After a warm-up
+(the loop running for ``WARMUP_S``) a window of 30 s (quick: 5 s) is measured:
+
+* Latency, measurement publish -> command receipt: the regulator stamps its command with
+  the stamp of the Imu sample it used, so each command is matched to its Imu sample;
+  latency = the command's ``received_timestamp`` at the monitor - the Imu's
+  ``source_timestamp`` (the plant's DDS write time).  Both are rmw (Fast DDS) time stamps
+  of the system clock on this machine, taken when the sample is written / enters the
+  reader's history, so the monitor's own callback delay is not counted; the monitor's
+  receipt stands for the plant's (both are subscribers of the same writer).  Parts:
+  Imu transport (Imu received at the monitor - its source time), regulator (command
+  source - Imu source: transport + waiting for the regulator's timer + the step) and
+  command transport (command received - command source).
+* Missed control periods in the window, from the stamps of the Imu (plant ticks) and of
+  reference/attitude (exosystem ticks): the periods of the timer's grid (its phase
+  estimated from the stamps) without a tick; the regulator: Imu samples of the window for
+  which no command came (it steps on its own timer when a new Imu sample is in; a sample
+  replaced before its tick is never used).  The change of the regulator's /diagnostics
+  ``missed_periods`` and ``skipped_ticks`` over the window and the nodes' own totals
+  (exosystem and plant shutdown lines, whole run including start-up) are in the JSON.
+* Raw subscriptions (the header stamp is read from the CDR bytes) keep the monitor cheap;
+  its CPU use is reported with the nodes'.
+* CPU of each node: utime + stime of /proc/<pid>/stat over the window / window, in % of
+  one core (the monitor: this process's CPU time).
+
+A diagnostic run repeats 1 kHz for 10 s (quick: 3 s) with OPENBLAS_NUM_THREADS=1 in the
+node processes.  ROS runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on domains 92
+(500 Hz), 93 (1 kHz) and 98 (diagnostic).
+"""
+
+import math
+import os
+from pathlib import Path
+import re
+import signal
+import struct
+import subprocess
+import sys
+import time
+from typing import Any, Optional
+
+import harness
+import numpy as np
+
+NAME = 'ros_realtime'
+RATES = ((500, 0.002, 92), (1000, 0.001, 93))
+DOMAIN_DIAGNOSTIC = 98
+WARMUP_S = 2.0
+TARGET_P99_S = 1e-3
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.pop('ROS_STATIC_PEERS', None)
+EXECUTABLES = ('exosystem_node', 'plant_node', 'regulator_node')
+_CLK_TCK = os.sysconf('SC_CLK_TCK')
+
+
+def _log(msg: str) -> None:
+    print(f'[{NAME}] {msg}', flush=True)
+
+
+def proc_cpu_s(pid: int) -> float:
+    """Return utime + stime (s) of a process from /proc/<pid>/stat (all its threads)."""
+    text = Path(f'/proc/{pid}/stat').read_text()
+    fields = text.rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / _CLK_TCK
+
+
+class _InfoCallback:
+    """(msg, info) callback that also takes one (msg, info) tuple (rclpy 7.1 EventsExecutor)."""
+
+    def __init__(self, callback: Any) -> None:
+        import inspect
+        self.callback = callback
+        self.__signature__ = inspect.signature(lambda msg, info: None)
+
+    def __call__(self, *args: Any) -> None:
+        if len(args) == 1:
+            args = tuple(args[0])
+        self.callback(*args)
+
+
+def _cdr_stamp_ns(data: bytes) -> int:
+    """Return the header stamp (ns) of a serialised stamped message (CDR, 4-byte header)."""
+    sec, nanosec = struct.unpack_from('<iI', data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def make_monitor(context: Any) -> Any:
+    """
+    Return the monitor node (records stamps and rmw time stamps while ``recording``).
+
+    Raw subscriptions (no deserialisation: the header stamp is read from the CDR bytes)
+    keep the monitor's own CPU use low; /diagnostics is deserialised (1 Hz).
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import QuaternionStamped
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data
+    from rclpy.qos import QoSProfile
+    from rclpy.qos import ReliabilityPolicy
+    from sensor_msgs.msg import Imu
+
+    class Monitor(Node):
+        def __init__(self) -> None:
+            super().__init__('bench_rt_monitor', context=context,
+                             start_parameter_services=False)
+            self.recording = False
+            self.commands_seen = 0
+            self.imu: list = []          # (stamp, source, received)
+            self.ref: list = []          # stamps
+            self.cmd: list = []          # (stamp, source, received)
+            self.diag: list = []         # (received wall s, {key: value} of the loop status)
+            reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+            self.create_subscription(Imu, 'imu', _InfoCallback(self._on_imu),
+                                     qos_profile_sensor_data, raw=True)
+            self.create_subscription(QuaternionStamped, 'reference/attitude',
+                                     _InfoCallback(self._on_ref), qos_profile_sensor_data,
+                                     raw=True)
+            self.create_subscription(WrenchStamped, 'command/torque',
+                                     _InfoCallback(self._on_cmd), reliable, raw=True)
+            self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, reliable)
+
+        def _on_imu(self, data: bytes, info: Any) -> None:
+            if self.recording:
+                self.imu.append((_cdr_stamp_ns(data), info['source_timestamp'],
+                                 info['received_timestamp']))
+
+        def _on_ref(self, data: bytes, info: Any) -> None:
+            if self.recording:
+                self.ref.append(_cdr_stamp_ns(data))
+
+        def _on_cmd(self, data: bytes, info: Any) -> None:
+            self.commands_seen += 1
+            if self.recording:
+                self.cmd.append((_cdr_stamp_ns(data), info['source_timestamp'],
+                                 info['received_timestamp']))
+
+        def _on_diag(self, msg: Any) -> None:
+            for status in msg.status:
+                if status.name.endswith(': loop'):
+                    self.diag.append((time.time(), {kv.key: kv.value for kv in status.values}))
+
+    return Monitor()
+
+
+def _grid_missed(stamps: list, dt: float) -> tuple[int, float]:
+    """
+    Return (missed periods, largest gap s) of a node's tick stamps (its timer's time stamps).
+
+    The timer fires on a grid phi + n dt with a latency >= 0, so the stamps' residues modulo
+    dt cluster just after phi: phi is taken as the residue after the largest circular gap
+    between sorted residues.  Each stamp falls in period floor((s - phi) / dt); a period of
+    the window without a stamp is missed (as the nodes' RealtimeTicker counts: a tick more
+    than one period late skips the period).
+    """
+    s = np.unique(np.asarray(stamps, dtype=np.int64))
+    if s.size < 2:
+        return 0, float('nan')
+    dt_ns = int(round(dt * 1e9))
+    res = np.sort(s % dt_ns)
+    gaps = np.diff(np.concatenate([res, res[:1] + dt_ns]))
+    phi = int(res[(int(np.argmax(gaps)) + 1) % res.size]) - 1
+    periods = np.unique((s - phi) // dt_ns)
+    missed = int(periods[-1] - periods[0] + 1 - periods.size)
+    return missed, float(np.diff(s).max() / 1e9)
+
+
+def _stats(values_s: np.ndarray) -> dict:
+    if values_s.size == 0:
+        return {'p50_us': math.nan, 'p99_us': math.nan, 'max_us': math.nan, 'n': 0}
+    p50, p99 = np.percentile(values_s, [50, 99]) * 1e6
+    return {'p50_us': float(p50), 'p99_us': float(p99), 'max_us': float(values_s.max() * 1e6),
+            'mean_us': float(values_s.mean() * 1e6), 'n': int(values_s.size)}
+
+
+def _diag_delta(diag: list, t0: float, t1: float, key: str) -> Optional[int]:
+    inside = [d for t, d in diag if t0 <= t <= t1 and key in d]
+    if len(inside) < 2:
+        return None
+    return int(inside[-1][key]) - int(inside[0][key])
+
+
+_MISSED = {'exosystem_node': re.compile(r'exosystem: (\d+) ticks, (\d+) missed periods'),
+           'plant_node': re.compile(r'plant: (\d+) steps, (\d+) missed periods')}
+
+
+def run_rate(hz: int, dt: float, domain: int, window_s: float,
+             node_env: Optional[dict] = None) -> dict:
+    """Run the three nodes in real time at 1/dt; return latency, missed periods and CPU."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.task import Future
+    from lie_regulator_ros.nodes.common import make_executor
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1',
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
+    env.update(node_env or {})
+    bindir = Path(sys.executable).parent
+    args = ['--ros-args', '--params-file', str(harness.SCENARIO), '-p', 'timing:=realtime',
+            '-p', f'control_period:={dt:g}']
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    monitor = make_monitor(context)
+    executor = make_executor(context, 'events')
+    executor.add_node(monitor)
+    procs: dict[str, subprocess.Popen] = {}
+    outputs: dict[str, str] = {}
+    try:
+        for exe in EXECUTABLES:
+            procs[exe] = subprocess.Popen([str(bindir / exe)] + args, env=env,
+                                          cwd=str(harness.REPO_DIR), stdin=subprocess.DEVNULL,
+                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                          text=True)
+        t_launch = time.monotonic()
+
+        never = Future()
+
+        def spin(seconds: float) -> None:
+            executor.spin_until_future_complete(never, timeout_sec=seconds)
+
+        while monitor.commands_seen == 0:
+            if time.monotonic() - t_launch > 60.0:
+                raise RuntimeError(f'{hz} Hz: no command within 60 s')
+            dead = [e for e, p in procs.items() if p.poll() is not None]
+            if dead:
+                raise RuntimeError(f'{hz} Hz: {dead} exited')
+            spin(0.1)
+        startup_s = time.monotonic() - t_launch
+        spin(WARMUP_S)
+        cpu0 = {exe: proc_cpu_s(p.pid) for exe, p in procs.items()}
+        self0, wall0, unix0 = time.process_time(), time.monotonic(), time.time()
+        monitor.recording = True
+        spin(window_s)
+        monitor.recording = False
+        wall = time.monotonic() - wall0
+        unix1 = time.time()
+        cpu = {exe: (proc_cpu_s(p.pid) - cpu0[exe]) / wall for exe, p in procs.items()}
+        cpu['monitor (bench process)'] = (time.process_time() - self0) / wall
+        spin(1.2)       # one more /diagnostics after the window
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for exe, proc in procs.items():
+            try:
+                outputs[exe] = proc.communicate(timeout=20)[0]
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                outputs[exe] = proc.communicate()[0]
+        executor.shutdown(timeout_sec=1.0)
+        monitor.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+    imu = {s: (src, rcv) for s, src, rcv in monitor.imu}
+    cmd = monitor.cmd
+    matched = [(c, imu[c[0]]) for c in cmd if c[0] in imu]
+    latency = np.array([(c[2] - i[0]) / 1e9 for c, i in matched])
+    stamp_latency = np.array([(c[2] - c[0]) / 1e9 for c in cmd])
+    imu_transport = np.array([(rcv - src) / 1e9 for _s, src, rcv in monitor.imu])
+    regulator = np.array([(c[1] - i[0]) / 1e9 for c, i in matched])
+    cmd_transport = np.array([(c[2] - c[1]) / 1e9 for c in cmd])
+    plant_missed, plant_gap = _grid_missed([s for s, _a, _b in monitor.imu], dt)
+    exo_missed, exo_gap = _grid_missed(monitor.ref, dt)
+    cmd_stamps = {c[0] for c in cmd}
+    # Imu samples of the window (but the last one, which may be used after it) never used.
+    imu_stamps = sorted(imu)
+    unused = sum(1 for s in imu_stamps[:-1] if s not in cmd_stamps)
+    own = {}
+    for exe, pattern in _MISSED.items():
+        m = pattern.search(outputs.get(exe, ''))
+        own[exe] = {'ticks_or_steps': int(m.group(1)), 'missed': int(m.group(2))} if m else None
+    reg_missed = _diag_delta(monitor.diag, unix0, unix1 + 1.2, 'missed_periods')
+    reg_skipped = _diag_delta(monitor.diag, unix0, unix1 + 1.2, 'skipped_ticks')
+    last_diag = monitor.diag[-1][1] if monitor.diag else {}
+    expected = window_s / dt
+    return {
+        'hz': hz, 'dt': dt, 'node_env': node_env or {}, 'window_s': wall, 'startup_s': startup_s,
+        'imu_samples': len(monitor.imu), 'commands': len(cmd), 'matched': len(matched),
+        'expected_periods': expected,
+        'latency': _stats(latency), 'latency_from_header_stamp': _stats(stamp_latency),
+        'imu_transport': _stats(imu_transport), 'imu_to_command_source': _stats(regulator),
+        'command_transport': _stats(cmd_transport),
+        'missed': {'plant_from_imu_stamps': plant_missed, 'plant_max_gap_s': plant_gap,
+                   'exosystem_from_reference_stamps': exo_missed, 'exosystem_max_gap_s': exo_gap,
+                   'regulator_unused_imu_samples': unused,
+                   'regulator_diag_missed_periods_delta': reg_missed,
+                   'regulator_diag_skipped_ticks_delta': reg_skipped,
+                   'regulator_diag_last': {k: last_diag.get(k) for k in
+                                           ('steps', 'missed_periods', 'skipped_ticks',
+                                            'stale', 'holds', 'state')},
+                   'node_totals_whole_run': own},
+        'cpu_fraction_of_one_core': cpu,
+    }
+
+
+def _window_missed(res: dict) -> int:
+    m = res['missed']
+    return (m['plant_from_imu_stamps'] + m['exosystem_from_reference_stamps']
+            + m['regulator_unused_imu_samples'])
+
+
+def _rows(res: dict, label: str, target: bool) -> list:
+    hz, lat, m = res['hz'], res['latency'], res['missed']
+    cpu = res['cpu_fraction_of_one_core']
+    missed = _window_missed(res)
+    met = (lat['p99_us'] < TARGET_P99_S * 1e6 and missed == 0) if target else None
+    return [
+        harness.row(
+            f"ROS real-time loop at {hz} Hz{label}, 3 processes, {res['window_s']:.0f} s: "
+            'latency Imu publish -> command receipt',
+            f"p50 {harness.fmt_us(lat['p50_us'])}, p99 {harness.fmt_us(lat['p99_us'])}, max "
+            f"{harness.fmt_us(lat['max_us'])} ({res['matched']} commands; "
+            f"{res['imu_samples']} Imu samples of {res['expected_periods']:.0f} periods)",
+            '-', None, 'p99 < 1 ms and no missed period' if target else 'report', met,
+            **{k: lat[k] for k in ('p50_us', 'p99_us', 'max_us')}, missed=missed),
+        harness.row(
+            f'ROS real-time loop at {hz} Hz{label}: missed control periods in the window',
+            f"plant {m['plant_from_imu_stamps']} (max gap "
+            f"{harness.fmt_us(1e6 * m['plant_max_gap_s'])}), exosystem "
+            f"{m['exosystem_from_reference_stamps']}, regulator "
+            f"{m['regulator_unused_imu_samples']} Imu samples unanswered",
+            '-', None, '0' if target else 'report', (missed == 0) if target else None,
+            missed=missed),
+        harness.row(
+            f'ROS real-time loop at {hz} Hz{label}: CPU per process (% of one core)',
+            ', '.join(f"{k.replace('_node', '')} {v:.0%}" for k, v in cpu.items()),
+            '-', None, 'report', None, **cpu),
+    ]
+
+
+def run(quick: bool) -> dict:
+    """Run the benchmark: 500 Hz and 1 kHz, 30 s windows (quick: 5 s); a BLAS diagnostic."""
+    window = 5.0 if quick else 30.0
+    plan = [(hz, dt, domain, window, None) for hz, dt, domain in RATES]
+    # Diagnostic: the same 1 kHz loop with single-threaded OpenBLAS in the node processes.
+    plan.append((1000, 0.001, DOMAIN_DIAGNOSTIC, 3.0 if quick else 10.0,
+                 {'OPENBLAS_NUM_THREADS': '1'}))
+    results, rows = [], []
+    for hz, dt, domain, win, env in plan:
+        res = run_rate(hz, dt, domain, win, env)
+        lat, m = res['latency'], res['missed']
+        _log(f"{hz} Hz{' ' + str(env) if env else ''}: latency p50 {lat['p50_us']:.0f} us, "
+             f"p99 {lat['p99_us']:.0f} us, max {lat['max_us']:.0f} us; missed plant "
+             f"{m['plant_from_imu_stamps']}, exosystem {m['exosystem_from_reference_stamps']}, "
+             f"regulator {m['regulator_unused_imu_samples']}; CPU "
+             + ', '.join(f'{k} {v:.0%}' for k, v in res['cpu_fraction_of_one_core'].items()))
+        results.append(res)
+        label = ' (diagnostic: OPENBLAS_NUM_THREADS=1 in the nodes)' if env else ''
+        rows += _rows(res, label, target=hz == 1000 and not env)
+    notes = [
+        'ROS real-time: latency = received_timestamp of the command at a monitor node '
+        '(this process) - source_timestamp of the Imu sample whose stamp the command '
+        'carries (rmw time stamps, system clock). The regulator steps on its own timer, so '
+        'the latency includes the wait for its next tick (up to one period, set by the '
+        'phase of the independent plant and regulator timers). Missed periods from the '
+        'stamps of the window (periods of the timer grid without a tick; regulator: Imu '
+        'samples never answered by a command); the nodes\' own counters (whole run) are in '
+        'the JSON.',
+    ]
+    return harness.result(NAME, quick, rows, {'rates': results}, notes=notes)
+
+
+def main(argv: Optional[list] = None) -> int:
+    """Run from the command line (``--quick`` for a short smoke run)."""
+    return harness.bench_main(NAME, run, argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

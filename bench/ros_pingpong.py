@@ -1,0 +1,466 @@
+"""
+Bare rclpy ping-pong with the lockstep loop's messages: the floor that rclpy sets.
+
+Three nodes (``exosystem``, ``plant``, ``regulator``) send per step exactly the messages of
+the lockstep loop of ``lie_regulator_ros.nodes`` (paper backstepping scenario: nu = 2
+reference directions, mode backstepping, internal model on), with the same types, topic
+names, QoS and subscriptions, in the same order of causality, and do nothing else (no
+computation; the messages are built once and only their stamps change):
+
+1. plant: ``/clock`` t_k;
+2. exosystem, on ``/clock``: ``reference/direction_<i>``, ``reference/velocity``,
+   ``reference/acceleration``, ``reference/attitude``;
+3. plant, when all ``reference/direction_<i>`` of t_k are in: ``measurements/direction_<i>``,
+   ``imu``, ``ground_truth/attitude``;
+4. regulator, when all ``measurements/direction_<i>`` and ``imu`` of t_k are in:
+   ``command/torque``, ``regulator/internal_model``, ``regulator/metrics``, and every
+   ``diag_every`` steps (``diagnostics_period / control_period``) ``/diagnostics``;
+5. plant, on the command of t_k: ``/clock`` t_{k+1}.
+
+That is 2 nu + 9 publications per step (13 here, plus /diagnostics every 100 steps).  As in
+the real loop, the exosystem and the regulator also hold the best-effort depth-1
+``/clock`` subscription that rclpy's TimeSource creates for ``use_sim_time`` (here with an
+empty callback).  ``test/bench/test_ros_bench.py`` checks the publications per step
+(topic, type, QoS, count) and the subscriptions against the real loop.
+
+In-process use: :func:`build_pingpong` and :class:`StepProbe` (bench/bench_ros_lockstep.py);
+as separate processes (the three-process floor): ``python bench/ros_pingpong.py --role
+plant|exosystem|regulator [--steps N]``; the plant prints ``pingpong: start <unix s>`` and
+``pingpong: finished <N> steps <unix s>`` and exits, the others run until SIGINT/SIGTERM.
+"""
+
+import argparse
+from dataclasses import dataclass
+import signal
+import sys
+import threading
+import time
+from typing import Any, Callable, Iterable, Optional
+
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import KeyValue
+from geometry_msgs.msg import QuaternionStamped
+from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import WrenchStamped
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import Executor
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import HistoryPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import MultiArrayDimension
+
+NS = 1_000_000_000
+#: Executors tried by the benchmark (names as in the report).
+EXECUTOR_KINDS = ('events', 'single', 'multi')
+IGNORED_TOPICS = ('/rosout', '/parameter_events')
+
+
+def lockstep_qos() -> QoSProfile:
+    """Return the loop's lockstep QoS: reliable, keep_last 10, volatile."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def time_source_qos() -> QoSProfile:
+    """Return the QoS of rclpy's TimeSource /clock subscription: best effort, depth 1."""
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+@dataclass(frozen=True)
+class LoopShape:
+    """What the floor must match: directions, internal-model size, diagnostics period."""
+
+    nu: int = 2
+    delta_size: int = 18
+    diag_every: int = 100
+    start_ns: int = NS
+    dt_ns: int = 10_000_000
+
+    def stamp(self, k: int) -> TimeMsg:
+        """Return the stamp t_k = start + k dt of step k."""
+        sec, nsec = divmod(self.start_ns + k * self.dt_ns, NS)
+        return TimeMsg(sec=sec, nanosec=nsec)
+
+
+def make_executor(context: Context, kind: str) -> Executor:
+    """Return an executor: 'events' (rclpy.experimental.EventsExecutor), 'single', 'multi'."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        try:
+            sys.stderr.fileno()
+        except (AttributeError, OSError, ValueError):
+            # EventsExecutor() calls faulthandler.enable(), which needs a real stderr.
+            saved, sys.stderr = sys.stderr, sys.__stderr__
+            try:
+                return EventsExecutor(context=context)
+            finally:
+                sys.stderr = saved
+        return EventsExecutor(context=context)
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    if kind == 'multi':
+        return MultiThreadedExecutor(context=context)
+    raise ValueError(f'executor: must be one of {", ".join(EXECUTOR_KINDS)}, got {kind!r}')
+
+
+def _same(stamp: TimeMsg, expected: TimeMsg) -> bool:
+    return stamp.sec == expected.sec and stamp.nanosec == expected.nanosec
+
+
+def _vector_msg(frame: str) -> Vector3Stamped:
+    msg = Vector3Stamped()
+    msg.header.frame_id = frame
+    msg.vector.x, msg.vector.y, msg.vector.z = 0.1, 0.2, 0.3
+    return msg
+
+
+def _quaternion_msg(frame: str) -> QuaternionStamped:
+    msg = QuaternionStamped()
+    msg.header.frame_id = frame
+    msg.quaternion.w = 1.0
+    return msg
+
+
+def _diagnostics(node_name: str) -> DiagnosticArray:
+    """Return a /diagnostics message of the regulator's shape (4 statuses)."""
+    arr = DiagnosticArray()
+    for part, n_values in (('assumptions', 2), ('inputs', 20), ('actuators', 4),
+                           ('loop', 15)):
+        arr.status.append(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=f'/{node_name}: {part}',
+            hardware_id='lie_regulator_ros', message=f'{part}: ok',
+            values=[KeyValue(key=f'key_{j}', value='0.000000') for j in range(n_values)]))
+    return arr
+
+
+class PingExosystem(Node):
+    """On /clock t_k publish the reference messages stamped t_k (no computation)."""
+
+    def __init__(self, shape: LoopShape, *, context: Context) -> None:
+        """Create the publishers and the /clock subscriptions."""
+        super().__init__('exosystem', context=context)
+        qos = lockstep_qos()
+        self._pubs = [self.create_publisher(Vector3Stamped, f'reference/direction_{i}', qos)
+                      for i in range(shape.nu)]
+        self._pubs += [self.create_publisher(Vector3Stamped, 'reference/velocity', qos),
+                       self.create_publisher(Vector3Stamped, 'reference/acceleration', qos),
+                       self.create_publisher(QuaternionStamped, 'reference/attitude', qos)]
+        self._msgs = [_vector_msg('world') for _ in range(shape.nu + 2)]
+        self._msgs.append(_quaternion_msg('world'))
+        self.create_subscription(Clock, '/clock', self._on_clock, qos)
+        self.create_subscription(Clock, '/clock', lambda msg: None, time_source_qos())
+
+    def _on_clock(self, msg: Clock) -> None:
+        stamp = msg.clock
+        for pub, out in zip(self._pubs, self._msgs):
+            out.header.stamp = stamp
+            pub.publish(out)
+
+
+class PingPlant(Node):
+    """Own /clock; measure when all directions of t_k are in; step on the command."""
+
+    def __init__(self, shape: LoopShape, *, context: Context, steps: int = 0) -> None:
+        """Create the publishers and subscriptions; `steps` > 0 stops after that many."""
+        super().__init__('plant', context=context)
+        self.shape = shape
+        self.k = 0
+        self.last_step = steps or None
+        self.finished = False
+        self.started = False
+        #: Called with the new step index after each command (the benchmark's probe).
+        self.on_step: Optional[Callable[[int], None]] = None
+        self._stamp = shape.stamp(0)
+        self._got = 0
+        qos = lockstep_qos()
+        self._pub_clock = self.create_publisher(Clock, '/clock', qos)
+        self._pubs = [self.create_publisher(Vector3Stamped, f'measurements/direction_{i}', qos)
+                      for i in range(shape.nu)]
+        self._pubs += [self.create_publisher(Imu, 'imu', qos),
+                       self.create_publisher(QuaternionStamped, 'ground_truth/attitude', qos)]
+        imu = Imu()
+        imu.header.frame_id = 'base_link'
+        imu.orientation_covariance[0] = -1.0
+        imu.linear_acceleration_covariance[0] = -1.0
+        self._msgs = [_vector_msg('base_link') for _ in range(shape.nu)]
+        self._msgs += [imu, _quaternion_msg('world')]
+        self._clock = Clock()
+        for i in range(shape.nu):
+            self.create_subscription(Vector3Stamped, f'reference/direction_{i}',
+                                     self._on_direction, qos)
+        self.create_subscription(WrenchStamped, 'command/torque', self._on_command, qos)
+
+    def start(self) -> None:
+        """Publish /clock of step 0."""
+        self.started = True
+        self._clock.clock = self._stamp
+        self._pub_clock.publish(self._clock)
+
+    def _on_direction(self, msg: Vector3Stamped) -> None:
+        if not _same(msg.header.stamp, self._stamp):
+            return
+        self._got += 1
+        if self._got == self.shape.nu:
+            for pub, out in zip(self._pubs, self._msgs):
+                out.header.stamp = self._stamp
+                pub.publish(out)
+
+    def _on_command(self, msg: WrenchStamped) -> None:
+        if self.finished or not _same(msg.header.stamp, self._stamp):
+            return
+        if self.last_step is not None and self.k >= self.last_step:
+            self.finished = True
+            return
+        self.k += 1
+        self._got = 0
+        self._stamp = self._clock.clock = self.shape.stamp(self.k)
+        self._pub_clock.publish(self._clock)
+        if self.on_step is not None:
+            self.on_step(self.k)
+
+
+class PingRegulator(Node):
+    """When all measurements of t_k are in, publish the command and monitoring messages."""
+
+    def __init__(self, shape: LoopShape, *, context: Context) -> None:
+        """Create the publishers and subscriptions."""
+        super().__init__('regulator', context=context)
+        self.shape = shape
+        self._stamp = shape.stamp(0)
+        self._k = 0
+        self._got = 0
+        self._need = shape.nu + 1
+        qos = lockstep_qos()
+        for i in range(shape.nu):
+            self.create_subscription(Vector3Stamped, f'measurements/direction_{i}',
+                                     self._on_input, qos)
+        self.create_subscription(Imu, 'imu', self._on_input, qos)
+        self.create_subscription(Clock, '/clock', lambda msg: None, time_source_qos())
+        self._pub_cmd = self.create_publisher(WrenchStamped, 'command/torque', qos)
+        self._pub_delta = self.create_publisher(Float64MultiArray, 'regulator/internal_model',
+                                                qos)
+        self._pub_metrics = self.create_publisher(Float64MultiArray, 'regulator/metrics', qos)
+        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', qos)
+        self._cmd = WrenchStamped()
+        self._cmd.header.frame_id = 'base_link'
+        self._delta = Float64MultiArray()
+        self._delta.layout.dim = [MultiArrayDimension(label='delta', size=shape.delta_size,
+                                                      stride=shape.delta_size)]
+        self._delta.data = [0.0] * shape.delta_size
+        self._metrics = Float64MultiArray()
+        self._metrics.layout.dim = [MultiArrayDimension(
+            label='cost,rate_error_norm,command_norm', size=3, stride=3)]
+        self._metrics.data = [0.0, 0.0, 0.0]
+        self._diag = _diagnostics(self.get_name())
+
+    def _on_input(self, msg: Any) -> None:
+        if not _same(msg.header.stamp, self._stamp):
+            return
+        self._got += 1
+        if self._got < self._need:
+            return
+        self._cmd.header.stamp = self._stamp
+        self._pub_cmd.publish(self._cmd)
+        self._pub_delta.publish(self._delta)
+        self._pub_metrics.publish(self._metrics)
+        if self._k % self.shape.diag_every == 0:
+            self._diag.header.stamp = self._stamp
+            self._pub_diag.publish(self._diag)
+        self._k += 1
+        self._got = 0
+        self._stamp = self.shape.stamp(self._k)
+
+
+def build_pingpong(context: Context, shape: LoopShape = LoopShape(),
+                   steps: int = 0) -> tuple[PingExosystem, PingPlant, PingRegulator]:
+    """Return the three ping-pong nodes in `context` (not added to any executor)."""
+    return (PingExosystem(shape, context=context), PingPlant(shape, context=context,
+                                                             steps=steps),
+            PingRegulator(shape, context=context))
+
+
+# ----------------------------------------------------------------------- measuring helpers
+def publishers_matched(nodes: Iterable[Node]) -> bool:
+    """Return True if every publisher of `nodes` is matched to every subscription in the graph."""
+    for node in nodes:
+        for pub in node.publishers:
+            if pub.topic_name in IGNORED_TOPICS:
+                continue
+            if pub.get_subscription_count() < len(
+                    node.get_subscriptions_info_by_topic(pub.topic_name)):
+                return False
+    return True
+
+
+def subscriptions_matched(nodes: Iterable[Node]) -> bool:
+    """Return True if every subscription of `nodes` (but /clock's TimeSource) has a publisher."""
+    return all(sub.get_publisher_count() > 0 for node in nodes for sub in node.subscriptions
+               if sub.topic_name not in IGNORED_TOPICS)
+
+
+def wait_until(executor: Executor, done: Callable[[], bool], timeout: float) -> bool:
+    """Spin `executor` until done() or `timeout` s (wall) pass; return done()."""
+    deadline = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.01)
+    return True
+
+
+class StepProbe:
+    """
+    Count the steps of a wall-time window after a warm-up; complete `future` at its end.
+
+    Call it with the step index after each step (PingPlant.on_step, or a wrapper of the
+    real plant's command callback).  ``rate`` = steps per second of the window, ``cpu_s``
+    the CPU time of this process (all threads) over the window.
+    """
+
+    def __init__(self, warmup_s: float, window_s: float, future: Any) -> None:
+        """Start the warm-up at the first step."""
+        self.warmup_s, self.window_s, self.future = warmup_s, window_s, future
+        self.t_first: Optional[float] = None
+        self.t0 = self.t1 = self.cpu0 = self.cpu1 = 0.0
+        self.k0 = self.k1 = 0
+        self.done = False
+        self._measuring = False
+
+    def __call__(self, k: int) -> None:
+        """Take step k."""
+        if self.done:
+            return
+        now = time.perf_counter()
+        if self.t_first is None:
+            self.t_first = now
+        elif not self._measuring:
+            if now - self.t_first >= self.warmup_s:
+                self._measuring = True
+                self.t0, self.k0, self.cpu0 = now, k, time.process_time()
+        elif now - self.t0 >= self.window_s:
+            self.t1, self.k1, self.cpu1 = now, k, time.process_time()
+            self.done = True
+            self.future.set_result(True)
+
+    @property
+    def steps(self) -> int:
+        """Return the steps of the window."""
+        return self.k1 - self.k0
+
+    @property
+    def rate(self) -> float:
+        """Return steps per second of the window."""
+        return self.steps / (self.t1 - self.t0) if self.done else float('nan')
+
+    @property
+    def cpu_per_step_us(self) -> float:
+        """Return the process CPU time per step of the window (microseconds)."""
+        return 1e6 * (self.cpu1 - self.cpu0) / self.steps if self.done else float('nan')
+
+
+def count_publications(nodes: Iterable[Node]) -> dict[str, int]:
+    """
+    Wrap every publisher of `nodes` to count its publications; return the live counters.
+
+    Keys are '<node>:<topic>'; for the test that the floor sends what the loop sends.
+    """
+    counts: dict[str, int] = {}
+    for node in nodes:
+        for pub in node.publishers:
+            if pub.topic_name in IGNORED_TOPICS:
+                continue
+            key = f'{node.get_name()}:{pub.topic_name}'
+            counts[key] = 0
+
+            def counted(msg: Any, _orig: Callable = pub.publish, _key: str = key) -> None:
+                counts[_key] += 1
+                _orig(msg)
+
+            pub.publish = counted
+    return counts
+
+
+def graph_signature(nodes: Iterable[Node]) -> dict[str, list]:
+    """Return {'<node>:pub|sub:<topic>': [type, reliability, durability, history, depth]}."""
+    out: dict[str, list] = {}
+    for node in nodes:
+        for kind, endpoints in (('pub', node.publishers), ('sub', node.subscriptions)):
+            for ep in endpoints:
+                if ep.topic_name in IGNORED_TOPICS:
+                    continue
+                qos = ep.qos_profile
+                key = f'{node.get_name()}:{kind}:{ep.topic_name}'
+                sig = [ep.msg_type.__name__, int(qos.reliability), int(qos.durability),
+                       int(qos.history), qos.depth]
+                out.setdefault(key, []).append(sig)
+    return {key: sorted(value) for key, value in out.items()}
+
+
+# ------------------------------------------------------------------------ separate process
+def main(argv: Optional[list] = None) -> int:
+    """Run one ping-pong node as a process (the three-process floor)."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip())
+    parser.add_argument('--role', choices=('exosystem', 'plant', 'regulator'), required=True)
+    parser.add_argument('--steps', type=int, default=2000, help='plant: steps to run')
+    parser.add_argument('--start-delay', type=float, default=1.0,
+                        help='plant: wall s all endpoints must stay matched before step 0')
+    parser.add_argument('--executor', choices=EXECUTOR_KINDS, default='events')
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    shape = LoopShape()
+    node = {'exosystem': lambda: PingExosystem(shape, context=context),
+            'plant': lambda: PingPlant(shape, context=context, steps=args.steps),
+            'regulator': lambda: PingRegulator(shape, context=context)}[args.role]()
+    executor = make_executor(context, args.executor)
+    executor.add_node(node)
+    try:
+        if isinstance(node, PingPlant):
+            matched_since = None
+            while not stop.is_set():
+                executor.spin_once(timeout_sec=0.02)
+                if publishers_matched([node]) and subscriptions_matched([node]) and all(
+                        pub.get_subscription_count() > 0 for pub in node.publishers
+                        if pub.topic_name not in IGNORED_TOPICS
+                        and pub.topic_name != '/ground_truth/attitude'):
+                    matched_since = matched_since or time.monotonic()
+                    if time.monotonic() - matched_since >= args.start_delay:
+                        break
+                else:
+                    matched_since = None
+            print(f'pingpong: start {time.time():.6f}', flush=True)
+            node.start()
+            while not node.finished and not stop.is_set():
+                executor.spin_once(timeout_sec=0.1)
+            print(f'pingpong: finished {node.k} steps {time.time():.6f}', flush=True)
+        else:
+            while not stop.is_set() and context.ok():
+                executor.spin_once(timeout_sec=0.1)
+        return 0
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

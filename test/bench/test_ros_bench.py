@@ -1,0 +1,58 @@
+"""
+The ROS benchmark's floor sends what the lockstep loop sends (bench/ros_pingpong.py).
+
+The real loop (exosystem, plant, regulator nodes of the paper backstepping scenario) and
+the ping-pong each run 250 lockstep steps in a fresh context on loopback (domain 97); every
+publisher is wrapped to count its publications.  Both must publish the same topics with
+the same types and QoS, the same number of times (13 per step plus /diagnostics every 100
+steps), and hold the same subscriptions (types, QoS), so that the floor differs from the
+loop only by the computation.
+"""
+
+import importlib
+import os
+from pathlib import Path
+import sys
+
+BENCH = Path(__file__).resolve().parents[2] / 'bench'
+STEPS = 250
+DOMAIN = 97
+
+
+def _bench_module(name: str):
+    """Import bench/<name>.py (bench/ is a scripts directory, not a package)."""
+    if str(BENCH) not in sys.path:
+        sys.path.insert(0, str(BENCH))
+    return importlib.import_module(name)
+
+
+def _run(kind: str) -> tuple[dict, dict, int]:
+    """Run `kind` ('loop' or 'floor') for STEPS steps; return counts, graph and steps."""
+    lockstep = _bench_module('bench_ros_lockstep')
+    pingpong = _bench_module('ros_pingpong')
+    with lockstep.session(kind, 'events', DOMAIN, steps=STEPS) as s:
+        nodes, plant = s['nodes'], s['plant']
+        counts = pingpong.count_publications(nodes)
+        graph = pingpong.graph_signature(nodes)
+        plant.start()
+        assert pingpong.wait_until(s['executor'], lambda: plant.finished, 30.0), plant.k
+        pingpong.wait_until(s['executor'], lambda: False, 0.1)
+        return dict(counts), graph, plant.k
+
+
+def test_pingpong_sends_the_loops_messages_per_step():
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    loop_counts, loop_graph, loop_steps = _run('loop')
+    floor_counts, floor_graph, floor_steps = _run('floor')
+    assert loop_steps == floor_steps == STEPS
+    assert floor_graph == loop_graph
+    assert floor_counts == loop_counts
+    per_step = {key: n for key, n in loop_counts.items() if n == STEPS + 1}
+    assert len(per_step) == 13, sorted(loop_counts.items())
+    assert loop_counts['regulator:/diagnostics'] == 3        # steps 0, 100, 200
+    topics = {key.split(':', 1)[1] for key in per_step}
+    assert topics == {
+        '/clock', '/reference/direction_0', '/reference/direction_1', '/reference/velocity',
+        '/reference/acceleration', '/reference/attitude', '/measurements/direction_0',
+        '/measurements/direction_1', '/imu', '/ground_truth/attitude', '/command/torque',
+        '/regulator/internal_model', '/regulator/metrics'}
