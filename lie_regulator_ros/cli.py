@@ -28,6 +28,8 @@ import sys
 import time
 from typing import Any, Callable, Optional, Sequence
 
+from lie_regulator_ros.argtypes import positive_float, positive_int
+
 PROG = 'lie-regulator'
 DEFAULT_DEMO_CONFIG = 'config/paper_so3_backstepping.yaml'
 #: Subcommands whose handler is imported only when they run.
@@ -39,24 +41,6 @@ class UsageError(Exception):
 
 
 # --------------------------------------------------------------------------- helpers
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-    if not (value > 0 and value < float('inf')):
-        raise argparse.ArgumentTypeError(f'{text!r} must be a finite number > 0')
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'{text!r} must be >= 1')
-    return value
 
 
 def _weights(text: str) -> list[float]:
@@ -371,9 +355,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     def scenario_args(p: argparse.ArgumentParser, out_help: str) -> None:
         p.add_argument('config', metavar='CONFIG.yaml', help='scenario file (params-file form)')
-        p.add_argument('--duration', type=_positive_float, metavar='S',
+        p.add_argument('--duration', type=positive_float, metavar='S',
                        help='simulated time in s (default: the file\'s simulation.duration)')
-        p.add_argument('--dt', type=_positive_float, metavar='S',
+        p.add_argument('--dt', type=positive_float, metavar='S',
                        help='step in s (default: simulation.dt, or control_period when '
                             'sampled)')
         p.add_argument('--out', metavar='DIR', help=out_help)
@@ -384,7 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     scenario_args(p, 'output directory (default runs/<scenario>-<UTC time>)')
     p.add_argument('--mode', choices=('continuous', 'sampled'),
                    help='override simulation.mode of the file')
-    p.add_argument('--record-every', type=_positive_int, default=1, metavar='K',
+    p.add_argument('--record-every', type=positive_int, default=1, metavar='K',
                    help='keep one sample every K steps (default 1)')
     p.add_argument('--no-plots', action='store_true', help='skip the PNG plots')
     p.set_defaults(handler=cmd_simulate)
@@ -396,7 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     scenario_args(p, 'output directory (default runs/<scenario>-compare-<UTC time>)')
     p.add_argument('--mode', choices=('continuous', 'sampled'),
                    help='override simulation.mode of the file')
-    p.add_argument('--window', type=_positive_float, default=50.0, metavar='S',
+    p.add_argument('--window', type=positive_float, default=50.0, metavar='S',
                    help='steady-state window: the last S seconds (default 50)')
     p.set_defaults(handler=cmd_compare)
 
@@ -407,19 +391,19 @@ def build_parser() -> argparse.ArgumentParser:
                                    'and settling times, then start next to the unstable '
                                    'equilibria of Proposition 2 and show that they leave.')
     scenario_args(p, 'output directory (default runs/<scenario>-montecarlo-<UTC time>)')
-    p.add_argument('--n', type=_positive_int, required=True, metavar='N',
+    p.add_argument('--n', type=positive_int, required=True, metavar='N',
                    help='number of initial attitudes')
     p.add_argument('--seed', type=int, default=0, metavar='K', help='random seed (default 0)')
-    p.add_argument('--threshold', type=_positive_float, default=1e-3, metavar='E',
+    p.add_argument('--threshold', type=positive_float, default=1e-3, metavar='E',
                    help='converged when tr(I - R_e) < E at the end (default 1e-3)')
     p.add_argument('--weights', type=_weights, metavar='W1,W2',
                    help='override regulator.direction_weights (e.g. 1,0.5 satisfies '
                         'Assumption 3 for the paper directions)')
     p.add_argument('--no-equilibria', action='store_true',
                    help='skip the unstable-equilibria experiment')
-    p.add_argument('--perturbation', type=_positive_float, default=1e-3, metavar='RAD',
+    p.add_argument('--perturbation', type=positive_float, default=1e-3, metavar='RAD',
                    help='distance of the starts from each equilibrium (default 1e-3 rad)')
-    p.add_argument('--per-equilibrium', type=_positive_int, default=4, metavar='K',
+    p.add_argument('--per-equilibrium', type=positive_int, default=4, metavar='K',
                    help='random perturbation directions per equilibrium (default 4)')
     p.set_defaults(handler=cmd_montecarlo)
 

@@ -21,40 +21,11 @@ import json
 import sys
 from typing import Any, Optional, Sequence
 
+from lie_regulator_ros.argtypes import non_negative_float, positive_float, positive_int
 from lie_regulator_ros.bag.info import bag_info
 from lie_regulator_ros.bag.info import format_bag_info
 from lie_regulator_ros.bag.reader import BagError
 from lie_regulator_ros.bag.writer import COMPRESSIONS
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f'{text!r} must be > 0')
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'{text!r} must be >= 1')
-    return value
-
-
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f'{text!r} must be >= 0')
-    return value
 
 
 def cmd_bag_info(args: argparse.Namespace) -> int:
@@ -179,16 +150,16 @@ def add_subcommands(subparsers: Any) -> None:
         description='Republish the recorded messages (raw) with their original relative '
                     'timing scaled by --rate, publishing /clock from the log times.')
     play.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
-    play.add_argument('--rate', type=_positive_float, default=1.0,
+    play.add_argument('--rate', type=positive_float, default=1.0,
                       help='playback speed factor (> 0, default 1)')
     play.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics')
     play.add_argument('--loop', action='store_true', help='start over at the end')
     play.add_argument('--no-clock', action='store_true', help='do not publish /clock')
-    play.add_argument('--clock-frequency', type=_non_negative_float, default=100.0,
+    play.add_argument('--clock-frequency', type=non_negative_float, default=100.0,
                       help='Hz of /clock updates between messages (default 100)')
-    play.add_argument('--wait', type=_non_negative_float, default=1.0,
+    play.add_argument('--wait', type=non_negative_float, default=1.0,
                       help='seconds to wait for subscribers before playing (default 1)')
-    play.add_argument('--duration', type=_positive_float, default=None,
+    play.add_argument('--duration', type=positive_float, default=None,
                       help='stop after this many wall seconds')
     play.set_defaults(handler=cmd_replay, func=cmd_replay)
 
@@ -218,7 +189,7 @@ def add_subcommands(subparsers: Any) -> None:
                            'stamp, no |w - delta|)')
     plot.add_argument('--namespace', metavar='NS',
                       help='the loop namespace, if the bag holds several')
-    plot.add_argument('--zoom-after', type=_non_negative_float, default=260.0, metavar='S',
+    plot.add_argument('--zoom-after', type=non_negative_float, default=260.0, metavar='S',
                       help='start of the zoomed figure in s (default 260, as the paper)')
     plot.set_defaults(handler=cmd_plot, func=cmd_plot)
 
@@ -248,7 +219,7 @@ def add_subcommands(subparsers: Any) -> None:
                     help='join the ROS graph (default: discovery off, invisible to others)')
     rr.add_argument('--executor', choices=('events', 'single'), default='events',
                     help='rclpy executor (default events)')
-    rr.add_argument('--max-steps', type=_positive_int, default=None, metavar='N',
+    rr.add_argument('--max-steps', type=positive_int, default=None, metavar='N',
                     help='feed at most N steps')
     rr.add_argument('--quiet', action='store_true', help='no progress lines')
     rr.set_defaults(handler=cmd_replay_regulator, func=cmd_replay_regulator)
