@@ -412,10 +412,13 @@ def run_node(prog: str, description: str, section: str,
         executor.add_node(node)
         while not stop.is_set() and context.ok():
             executor.spin_once(timeout_sec=0.1)
+        # Stages on stderr, so that a shutdown that hangs shows where.
+        print(f'{prog}: stopping', file=sys.stderr, flush=True)
         return 0
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
+            print(f'{prog}: executor shut down', file=sys.stderr, flush=True)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -36,6 +36,9 @@ def _start(exe, extra, env):
 
 
 @pytest.mark.slow
+# Three DDS processes on a loaded 2-core machine: one rerun absorbs a rare slow shutdown
+# (seen once in CI: a regulator_node not out 30 s after SIGINT); a real failure fails twice.
+@pytest.mark.flaky(reruns=1, reruns_delay=2)
 def test_killed_regulator_is_replaced_and_the_loop_converges_again(ros_context, ros_env):
     steps = StepClock(1.0, 0.01)
     monitor = LoopMonitor(steps, context=ros_context)

@@ -43,6 +43,9 @@ def _command(exe):
 
 
 @pytest.mark.slow
+# Three DDS processes on a loaded 2-core machine: one rerun absorbs a rare slow shutdown
+# (seen once in CI: a regulator_node not out 30 s after SIGINT); a real failure fails twice.
+@pytest.mark.flaky(reruns=1, reruns_delay=2)
 def test_three_processes_converge_and_exit_cleanly(ros_context, ros_env):
     steps = StepClock(1.0, 0.01)
     monitor = LoopMonitor(steps, context=ros_context)
