@@ -48,7 +48,6 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import Executor
 from rclpy.executors import MultiThreadedExecutor
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
@@ -59,6 +58,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64MultiArray
 from std_msgs.msg import MultiArrayDimension
+
+from lie_regulator_ros.nodes.common import make_executor as package_make_executor
 
 NS = 1_000_000_000
 #: Executors tried by the benchmark (names as in the report).
@@ -95,24 +96,12 @@ class LoopShape:
 
 
 def make_executor(context: Context, kind: str) -> Executor:
-    """Return an executor: 'events' (rclpy.experimental.EventsExecutor), 'single', 'multi'."""
-    if kind == 'events':
-        from rclpy.experimental import EventsExecutor
-        try:
-            sys.stderr.fileno()
-        except (AttributeError, OSError, ValueError):
-            # EventsExecutor() calls faulthandler.enable(), which needs a real stderr.
-            saved, sys.stderr = sys.stderr, sys.__stderr__
-            try:
-                return EventsExecutor(context=context)
-            finally:
-                sys.stderr = saved
-        return EventsExecutor(context=context)
-    if kind == 'single':
-        return SingleThreadedExecutor(context=context)
+    """Return an executor: 'events' or 'single' as the package makes them, or 'multi'."""
     if kind == 'multi':
         return MultiThreadedExecutor(context=context)
-    raise ValueError(f'executor: must be one of {", ".join(EXECUTOR_KINDS)}, got {kind!r}')
+    if kind not in EXECUTOR_KINDS:
+        raise ValueError(f'executor: must be one of {", ".join(EXECUTOR_KINDS)}, got {kind!r}')
+    return package_make_executor(context, kind)
 
 
 def _same(stamp: TimeMsg, expected: TimeMsg) -> bool:
