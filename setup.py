@@ -1,5 +1,6 @@
 from glob import glob
 
+from setuptools import Extension
 from setuptools import find_packages
 from setuptools import setup
 
@@ -14,10 +15,19 @@ CONSOLE_SCRIPTS = [
     'lie-regulator = lie_regulator_ros.cli:main',
 ]
 
+#: Optional compiled hot paths (pure Python fallbacks when they do not build).
+EXT_MODULES = [
+    # No FMA contraction: the C code mirrors the Python reference's rounding.
+    Extension(package_name + '.sim._scalar_so3_native',
+              sources=[package_name + '/sim/_scalar_so3_native.c'],
+              extra_compile_args=['-ffp-contract=off'], optional=True),
+]
+
 setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    ext_modules=EXT_MODULES,
     data_files=[
         ('share/ament_index/resource_index/packages',
             ['resource/' + package_name]),
@@ -26,7 +36,7 @@ setup(
         ('share/' + package_name + '/launch', sorted(glob('launch/*.py'))),
     ],
     install_requires=['setuptools'],
-    zip_safe=True,
+    zip_safe=False,
     maintainer='lie_regulator_ros maintainers',
     maintainer_email='maintainers@users.noreply.lieregulatorros.example',
     keywords=['ROS'],

@@ -16,14 +16,15 @@ QoS, as published), ``command/torque`` (reliable) and ``/diagnostics``.  After a
   reader's history, so the monitor's own callback delay is not counted; the monitor's
   receipt stands for the plant's (both are subscribers of the same writer).  Parts:
   Imu transport (Imu received at the monitor - its source time), regulator (command
-  source - Imu source: transport + waiting for the regulator's timer + the step) and
+  source - Imu source: transport + the step, which runs when the sample set is in) and
   command transport (command received - command source).
 * Missed control periods in the window, from the stamps of the Imu (plant ticks) and of
   reference/attitude (exosystem ticks): the periods of the timer's grid (its phase
   estimated from the stamps) without a tick; the regulator: Imu samples of the window for
-  which no command came (it steps on its own timer when a new Imu sample is in; a sample
-  replaced before its tick is never used).  The change of the regulator's /diagnostics
-  ``missed_periods`` and ``skipped_ticks`` over the window and the nodes' own totals
+  which no command came (it steps when the set of a new Imu sample is complete, its timer
+  covers incomplete sets; a sample replaced before either is never used).  The change of
+  the regulator's /diagnostics ``missed_periods`` and ``skipped_ticks`` over the window
+  and the nodes' own totals
   (exosystem and plant shutdown lines, whole run including start-up) are in the JSON.
 * Raw subscriptions (the header stamp is read from the CDR bytes) keep the monitor cheap;
   its CPU use is reported with the nodes'.
@@ -357,9 +358,9 @@ def run(quick: bool) -> dict:
     notes = [
         'ROS real-time: latency = received_timestamp of the command at a monitor node '
         '(this process) - source_timestamp of the Imu sample whose stamp the command '
-        'carries (rmw time stamps, system clock). The regulator steps on its own timer, so '
-        'the latency includes the wait for its next tick (up to one period, set by the '
-        'phase of the independent plant and regulator timers). Missed periods from the '
+        'carries (rmw time stamps, system clock). The regulator steps when the sample set '
+        'of a new Imu is complete (its timer only covers incomplete sets and stale inputs), '
+        'so the latency is transport + one step + transport. Missed periods from the '
         'stamps of the window (periods of the timer grid without a tick; regulator: Imu '
         'samples never answered by a command); the nodes\' own counters (whole run) are in '
         'the JSON.',

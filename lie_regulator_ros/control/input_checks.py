@@ -15,11 +15,12 @@ fault simulation (:mod:`lie_regulator_ros.sim.faults`) use the same gate, so the
 alike.  Time stamps are integer nanoseconds (exact comparisons on the step grid).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import math
-from typing import Hashable, Optional
+from typing import Hashable, NamedTuple, Optional
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 #: Reasons an input sample is rejected (counted per reason).  'future', 'off_grid' and
 #: 'late' are also used by the regulator node's lockstep sequencing; 'stale' is a hold
@@ -63,9 +64,13 @@ class InputLimits:
                 raise ValueError(f'{name}: must be in ({low:g}, {high:g}], got {value!r}')
 
 
-@dataclass(frozen=True)
-class Verdict:
-    """Outcome of a check: ok, the (possibly rescaled) value, and a reason if rejected."""
+class Verdict(NamedTuple):
+    """
+    Outcome of a check: ok, the (possibly rescaled) value, and a reason if rejected.
+
+    A named tuple rather than a dataclass: three are made per control step, and a tuple
+    is built in a fraction of the time.
+    """
 
     ok: bool
     value: Optional[np.ndarray]
@@ -73,7 +78,24 @@ class Verdict:
     detail: str = ''
 
 
-def check_direction(vector: np.ndarray, expected_norm: float, limits: InputLimits,
+def _floats3(vector: ArrayLike) -> Optional[list]:
+    """Return a 3-vector as 3 Python floats, or None if it is not 3 finite numbers."""
+    try:
+        v = (vector.tolist() if isinstance(vector, np.ndarray) and vector.shape == (3,)
+             else [float(c) for c in vector])
+    except (TypeError, ValueError):
+        return None
+    if len(v) != 3 or not all(map(math.isfinite, v)):
+        return None
+    return v
+
+
+def _shown(vector: ArrayLike) -> str:
+    """Return a vector for an error message (whatever it is)."""
+    return str(vector.tolist() if isinstance(vector, np.ndarray) else vector)
+
+
+def check_direction(vector: ArrayLike, expected_norm: float, limits: InputLimits,
                     frame_id: str = '', expected_frame: str = '',
                     stamp: Optional[float] = None,
                     last_stamp: Optional[float] = None) -> Verdict:
@@ -81,18 +103,21 @@ def check_direction(vector: np.ndarray, expected_norm: float, limits: InputLimit
     Check one measured direction (3,) and rescale it to its expected norm.
 
     frame_id/expected_frame are compared when expected_frame is not empty; stamp (s) must
-    be strictly newer than last_stamp when both are given.
+    be strictly newer than last_stamp when both are given.  Float arithmetic: this runs
+    for every sample of every direction (the regulator node's input callbacks).
     """
-    v = np.asarray(vector, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        return Verdict(False, None, 'nonfinite', f'direction {v.tolist()} is not finite')
+    v = _floats3(vector)
+    if v is None:
+        return Verdict(False, None, 'nonfinite',
+                       f'direction {_shown(vector)} is not 3 finite numbers')
     if expected_frame and frame_id != expected_frame:
         return Verdict(False, None, 'wrong_frame',
                        f'frame_id {frame_id!r}, expected {expected_frame!r}')
     if stamp is not None and last_stamp is not None and not stamp > last_stamp:
         return Verdict(False, None, 'out_of_order',
                        f'stamp {stamp:.9f} s is not newer than {last_stamp:.9f} s')
-    norm = float(np.sqrt(v @ v))
+    x, y, z = v
+    norm = math.sqrt(x * x + y * y + z * z)         # inf for huge values: rejected below
     if norm < limits.min_norm * max(expected_norm, 1e-300) or norm == 0.0:
         return Verdict(False, None, 'zero_norm', f'|y| = {norm:.3e} carries no direction')
     rel = abs(norm - expected_norm) / expected_norm
@@ -101,24 +126,27 @@ def check_direction(vector: np.ndarray, expected_norm: float, limits: InputLimit
                        f'|y| = {norm:.6g}, expected {expected_norm:.6g} within '
                        f'{100 * limits.normalize_tolerance:g} %')
     if rel <= ROUNDOFF:
-        return Verdict(True, v)
-    return Verdict(True, v * (expected_norm / norm))
+        return Verdict(True, np.array(v))
+    scale = expected_norm / norm
+    return Verdict(True, np.array((x * scale, y * scale, z * scale)))
 
 
-def check_rate(rate: np.ndarray, limits: InputLimits,
+def check_rate(rate: ArrayLike, limits: InputLimits,
                stamp: Optional[float] = None, last_stamp: Optional[float] = None) -> Verdict:
     """Check a measured body rate (3,): finite, |rate| <= max_rate, newer than the last."""
-    r = np.asarray(rate, dtype=float)
-    if r.shape != (3,) or not np.all(np.isfinite(r)):
-        return Verdict(False, None, 'nonfinite', f'rate {r.tolist()} is not finite')
+    r = _floats3(rate)
+    if r is None:
+        return Verdict(False, None, 'nonfinite',
+                       f'rate {_shown(rate)} is not 3 finite numbers')
     if stamp is not None and last_stamp is not None and not stamp > last_stamp:
         return Verdict(False, None, 'out_of_order',
                        f'stamp {stamp:.9f} s is not newer than {last_stamp:.9f} s')
-    n = float(np.sqrt(r @ r))
+    x, y, z = r
+    n = math.sqrt(x * x + y * y + z * z)
     if n > limits.max_rate:
         return Verdict(False, None, 'too_fast',
                        f'|rate| = {n:.6g} rad/s exceeds max_rate {limits.max_rate:g}')
-    return Verdict(True, r)
+    return Verdict(True, np.array(r))
 
 
 def is_stale(stamp: Optional[float], now: float, limits: InputLimits) -> bool:
@@ -126,15 +154,16 @@ def is_stale(stamp: Optional[float], now: float, limits: InputLimits) -> bool:
     return stamp is None or (now - stamp) > limits.timeout
 
 
-def check_vector(vector: np.ndarray, frame_id: str = '', expected_frame: str = '') -> Verdict:
+def check_vector(vector: ArrayLike, frame_id: str = '', expected_frame: str = '') -> Verdict:
     """Check a (3,) vector input (e.g. the reference velocity): finite, expected frame."""
-    v = np.asarray(vector, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        return Verdict(False, None, 'nonfinite', f'vector {v.tolist()} is not finite')
+    v = _floats3(vector)
+    if v is None:
+        return Verdict(False, None, 'nonfinite',
+                       f'vector {_shown(vector)} is not 3 finite numbers')
     if expected_frame and frame_id != expected_frame:
         return Verdict(False, None, 'wrong_frame',
                        f'frame_id {frame_id!r}, expected {expected_frame!r}')
-    return Verdict(True, v)
+    return Verdict(True, np.array(v))
 
 
 @dataclass(frozen=True)
@@ -153,8 +182,7 @@ class InputSpec:
     frame: str = ''
 
 
-@dataclass(frozen=True)
-class Selection:
+class Selection(NamedTuple):
     """
     Decision of one control step.
 
@@ -162,7 +190,7 @@ class Selection:
     latest valid value of each input that is fresh; reason ('no_data' or 'stale') and
     detail when not ok; fallback: keys whose latest valid sample is older than `now` (an
     earlier sample stands in for a lost or rejected one); ages: key -> age (s) of the
-    latest valid sample (None: never had one).
+    latest valid sample (None: never had one).  A named tuple (one per control step).
     """
 
     ok: bool
@@ -170,7 +198,7 @@ class Selection:
     reason: str = ''
     detail: str = ''
     fallback: tuple = ()
-    ages: dict = field(default_factory=dict)
+    ages: Optional[dict] = None
 
 
 class InputGate:
@@ -237,13 +265,12 @@ class InputGate:
             return self.reject(key, 'future',
                                f'stamp {stamp_ns / _NS:.9f} s is more than input_timeout '
                                f'{self.limits.timeout:g} s ahead of now {now_ns / _NS:.9f} s')
-        with np.errstate(over='ignore', invalid='ignore'):
-            if spec.kind == DIRECTION:
-                verdict = check_direction(vector, spec.expected_norm, self.limits)
-            elif spec.kind == RATE:
-                verdict = check_rate(vector, self.limits)
-            else:
-                verdict = check_vector(vector)
+        if spec.kind == DIRECTION:
+            verdict = check_direction(vector, spec.expected_norm, self.limits)
+        elif spec.kind == RATE:
+            verdict = check_rate(vector, self.limits)
+        else:
+            verdict = check_vector(vector)
         if not verdict.ok:
             return self.reject(key, verdict.reason, verdict.detail)
         self._latest[key] = (int(stamp_ns), verdict.value)

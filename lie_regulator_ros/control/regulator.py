@@ -363,12 +363,14 @@ ACCELERATION_KEY = 'acceleration'
 
 def guard_command(command: np.ndarray, limit: Optional[np.ndarray]) -> Optional[np.ndarray]:
     """Return `command` clipped to `limit` (per axis), or None if it is not finite."""
-    c = np.asarray(command, dtype=float)
-    if not np.all(np.isfinite(c)):
+    # Floats: this runs on every command of the regulator node.
+    c = (command.tolist() if isinstance(command, np.ndarray)
+         else [float(v) for v in command])
+    if not all(map(math.isfinite, c)):
         return None
     if limit is not None:
-        c = np.clip(c, -limit, limit)
-    return c
+        c = [min(max(v, -m), m) for v, m in zip(c, limit.tolist())]
+    return np.array(c, dtype=float)
 
 
 def safe_step(regulator: SampledRegulator, state: RegulatorState, selection: object,
@@ -388,7 +390,7 @@ def safe_step(regulator: SampledRegulator, state: RegulatorState, selection: obj
     rate = selection.values.get(RATE_KEY)
     if selection.ok:
         try:
-            y = np.stack([selection.values[i] for i in range(nu)])
+            y = np.array([selection.values[i] for i in range(nu)])
             if feedforward:
                 command, nxt, info = regulator.step_feedforward(
                     state, y, rate, dt, selection.values[VELOCITY_KEY],

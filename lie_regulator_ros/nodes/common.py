@@ -195,6 +195,10 @@ class StepClock:
         """Return the ROS time of step k as a builtin_interfaces/Time."""
         return ns_to_stamp(self.ns(k))
 
+    def write(self, k: int, stamp: TimeMsg) -> None:
+        """Set a builtin_interfaces/Time in place to the time of step k (messages are reused)."""
+        stamp.sec, stamp.nanosec = divmod(self.t0_ns + k * self.dt_ns, _NS)
+
     def step_of(self, stamp: TimeMsg) -> Optional[int]:
         """Return the step index of a stamp, or None if it is not on the step grid."""
         offset = stamp.sec * _NS + stamp.nanosec - self.t0_ns
@@ -212,6 +216,11 @@ def ns_to_stamp(ns: int) -> TimeMsg:
     """Return a builtin_interfaces/Time for integer nanoseconds."""
     sec, nsec = divmod(int(ns), _NS)
     return TimeMsg(sec=sec, nanosec=nsec)
+
+
+def write_stamp(stamp: TimeMsg, ns: int) -> None:
+    """Set a builtin_interfaces/Time in place to integer nanoseconds."""
+    stamp.sec, stamp.nanosec = divmod(int(ns), _NS)
 
 
 def stamp_to_ns(stamp: TimeMsg) -> int:
@@ -252,25 +261,32 @@ def direction_topic(prefix: str, i: int) -> str:
     return f'{prefix}/direction_{i}'
 
 
-def matrix_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Return the unit quaternion (x, y, z, w), w >= 0, of a rotation (Shepperd's method)."""
-    m = R
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+def matrix_to_quaternion(R: Any) -> tuple[float, float, float, float]:
+    """
+    Return the unit quaternion (x, y, z, w), w >= 0, of a rotation (Shepperd's method).
+
+    R: (3, 3) array, or its 9 entries row-major as floats.
+    """
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = (
+        R.ravel().tolist() if isinstance(R, np.ndarray) else R)
+    tr = m00 + m11 + m22
     if tr > 0.0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        q = (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s
+        q = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
     else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s
-    norm = math.sqrt(sum(c * c for c in q))
-    sign = -1.0 if q[3] < 0.0 else 1.0
-    return tuple(float(sign * c / norm) for c in q)
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
+    q0, q1, q2, q3 = q
+    norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    if q3 < 0.0:
+        norm = -norm
+    return (q0 / norm, q1 / norm, q2 / norm, q3 / norm)
 
 
 def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
@@ -288,9 +304,22 @@ def vector3(msg: Any) -> np.ndarray:
     return np.array((msg.x, msg.y, msg.z))
 
 
-def set_vector3(msg: Any, v: np.ndarray) -> None:
-    """Write a (3,) array into a geometry_msgs/Vector3 (float64: no rounding)."""
+def set_vector3(msg: Any, v: Any) -> None:
+    """Write a (3,) array or 3 floats into a geometry_msgs/Vector3 (float64: no rounding)."""
     msg.x, msg.y, msg.z = float(v[0]), float(v[1]), float(v[2])
+
+
+def stamped(msg_type: Any, frame_id: str, stamp: TimeMsg) -> Any:
+    """
+    Return a message of a stamped type whose header shares the Time object `stamp`.
+
+    Nodes build their outgoing messages once and update one shared stamp per step: publish
+    serialises at once, so reuse is safe and saves the message constructors (~10 us each).
+    """
+    msg = msg_type()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    return msg
 
 
 # ------------------------------------------------------------------------------- throttling

@@ -16,8 +16,10 @@ repeated t_k re-publishes the cached outputs.  Real-time: a timer at control_per
 
 from typing import Optional, Sequence
 
+from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import Vector3Stamped
+import numpy as np
 from rosgraph_msgs.msg import Clock
 
 from .. import config
@@ -32,7 +34,10 @@ from .common import RealtimeTicker
 from .common import run_node
 from .common import sensor_qos
 from .common import set_vector3
+from .common import stamp_to_ns
+from .common import stamped
 from .common import WORLD_FRAME
+from .common import write_stamp
 
 
 class ExosystemNode(LoopNode):
@@ -49,7 +54,14 @@ class ExosystemNode(LoopNode):
         self.generator = ReferenceGenerator(exo, lie.get_group(values['group']), y_ring)
         self.state: ReferenceState = self.generator.initial_state(X_d0)
         self.k = 0
-        self._cache: Optional[list] = None
+        self._filled = False               # the messages hold step k's outputs
+        # Outgoing messages, built once; one shared stamp (see common.stamped).
+        self._stamp = TimeMsg()
+        self._msgs = [stamped(Vector3Stamped, WORLD_FRAME, self._stamp)
+                      for _ in range(y_ring.shape[0] + 2)]
+        self._msgs.append(stamped(QuaternionStamped, WORLD_FRAME, self._stamp))
+        # [C; C S] w = (velocity C w, acceleration C S w) in one product
+        self._vel_acc = np.vstack([exo.C, exo.C @ exo.S])
         self.stale = 0
         self.republished = 0
         qos = sensor_qos(self.timing)
@@ -75,38 +87,25 @@ class ExosystemNode(LoopNode):
         while self.k < k:
             self.state = self.generator.advance(self.state, self.steps.dt)
             self.k += 1
-            self._cache = None
+            self._filled = False
 
-    def _messages(self, stamp) -> list:
+    def _fill(self, stamp_ns: int) -> None:
+        """Write the current step's outputs into the reused messages."""
         gen, st = self.generator, self.state
-        out = []
-        for d in gen.directions(st):
-            msg = Vector3Stamped()
-            msg.header.stamp = stamp
-            msg.header.frame_id = WORLD_FRAME
-            set_vector3(msg.vector, d)
-            out.append(msg)
-        for v in (gen.velocity(st), gen.exo.velocity(gen.exo.S @ st.w)):
-            msg = Vector3Stamped()
-            msg.header.stamp = stamp
-            msg.header.frame_id = WORLD_FRAME
+        write_stamp(self._stamp, stamp_ns)
+        vectors = gen.directions(st).tolist() + (self._vel_acc @ st.w).reshape(2, -1).tolist()
+        for msg, v in zip(self._msgs, vectors):
             set_vector3(msg.vector, v)
-            out.append(msg)
-        att = QuaternionStamped()
-        att.header.stamp = stamp
-        att.header.frame_id = WORLD_FRAME
-        q = att.quaternion
+        q = self._msgs[-1].quaternion
         q.x, q.y, q.z, q.w = matrix_to_quaternion(st.X_d)
-        out.append(att)
-        return out
+        self._filled = True
 
-    def publish_current(self, stamp=None) -> None:
-        """Publish (or re-publish the cached) outputs of the current step."""
-        if self._cache is None:
-            self._cache = self._messages(stamp if stamp is not None
-                                         else self.steps.stamp(self.k))
+    def publish_current(self, stamp: Optional[TimeMsg] = None) -> None:
+        """Publish (or re-publish the unchanged) outputs of the current step."""
+        if not self._filled:
+            self._fill(self.steps.ns(self.k) if stamp is None else stamp_to_ns(stamp))
         pubs = self._pub_dirs + [self._pub_vel, self._pub_acc, self._pub_att]
-        for pub, msg in zip(pubs, self._cache):
+        for pub, msg in zip(pubs, self._msgs):
             pub.publish(msg)
 
     def _on_clock(self, msg: Clock) -> None:
@@ -114,7 +113,7 @@ class ExosystemNode(LoopNode):
         if k is None or k < self.k:
             self.stale += 1
             return
-        if k == self.k and self._cache is not None:
+        if k == self.k and self._filled:
             self.republished += 1
         self.advance_to(k)
         self.publish_current()
@@ -122,7 +121,7 @@ class ExosystemNode(LoopNode):
     def _on_timer(self) -> None:
         k = self.ticker.due(self.get_clock().now().nanoseconds, self.k)
         self.advance_to(k)
-        if self._cache is None:
+        if not self._filled:
             self.publish_current(self.get_clock().now().to_msg())
 
     def destroy_node(self) -> None:

@@ -22,9 +22,11 @@ current step after watchdog_period s without progress.  Real-time: a timer at
 control_period integrates with the latest command held.
 """
 
+import math
 import time
 from typing import Optional, Sequence
 
+from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import TwistStamped
 from geometry_msgs.msg import Vector3Stamped
@@ -49,9 +51,10 @@ from .common import RealtimeTicker
 from .common import run_node
 from .common import sensor_qos
 from .common import set_vector3
+from .common import stamped
 from .common import Throttle
-from .common import vector3
 from .common import WORLD_FRAME
+from .common import write_stamp
 
 #: Plant model -> (command topic, message type).
 COMMAND_TOPICS = {'rigid_body': ('command/torque', WrenchStamped),
@@ -95,8 +98,20 @@ class PlantNode(LoopNode):
         self.finished = False
         self.measured = False      # measurements of step k published
         self.command: np.ndarray = np.zeros(self.group.tangent_dim)
-        self._dirs: dict[int, np.ndarray] = {}
-        self._cache: list = []
+        self._dirs: dict[int, list] = {}
+        # Outgoing messages, built once; one shared stamp (see common.stamped).
+        self._stamp = TimeMsg()
+        self._msgs_meas = [stamped(Vector3Stamped, BODY_FRAME, self._stamp)
+                           for _ in range(self.nu)]
+        imu = self._msg_imu = stamped(Imu, BODY_FRAME, self._stamp)
+        imu.orientation_covariance[0] = -1.0
+        imu.linear_acceleration_covariance[0] = -1.0
+        var = cfg.rate_noise_std ** 2
+        imu.angular_velocity_covariance[0] = var
+        imu.angular_velocity_covariance[4] = var
+        imu.angular_velocity_covariance[8] = var
+        self._msg_truth = stamped(QuaternionStamped, WORLD_FRAME, self._stamp)
+        self._msg_clock = Clock()
         self.stale = 0
         self.watchdog_republished = 0
         self._latest_dirs: dict[int, np.ndarray] = {}
@@ -169,8 +184,8 @@ class PlantNode(LoopNode):
         self._last_progress = time.monotonic()
 
     def _publish_clock(self) -> None:
-        msg = Clock()
-        msg.clock = self.steps.stamp(self.k)
+        msg = self._msg_clock
+        self.steps.write(self.k, msg.clock)
         self._pub_clock.publish(msg)
 
     def _on_watchdog(self) -> None:
@@ -204,85 +219,69 @@ class PlantNode(LoopNode):
             self._publish_clock()
 
     def _on_direction(self, i: int, msg: Vector3Stamped) -> None:
+        v = msg.vector
         if self.timing != LOCKSTEP:
-            self._latest_dirs[i] = vector3(msg.vector)
+            self._latest_dirs[i] = [v.x, v.y, v.z]
             return
         k = self.steps.step_of(msg.header.stamp)
         if k != self.k or self.measured or not self.started:
             self.stale += 1
             return
-        self._dirs[i] = vector3(msg.vector)
+        self._dirs[i] = [v.x, v.y, v.z]
         if len(self._dirs) == self.nu:
-            self._measure_and_publish(self.steps.stamp(self.k),
-                                      np.stack([self._dirs[j] for j in range(self.nu)]))
+            self._measure_and_publish(self.steps.ns(self.k),
+                                      np.array([self._dirs[j] for j in range(self.nu)]))
 
     def _on_command(self, msg) -> None:
         command = self._command_vector(msg)
+        finite = math.isfinite(sum(command))
         if self.timing != LOCKSTEP:
-            if np.all(np.isfinite(command)):
-                self.command = command
+            if finite:
+                self.command = np.array(command)
             return
         k = self.steps.step_of(msg.header.stamp)
         if k != self.k or not self.measured or self.finished:
             self.stale += 1
             return
-        if not np.all(np.isfinite(command)):
+        if not finite:
             self.stale += 1
             self.get_logger().error(f'plant: non-finite command at step {k}; waiting')
             return
-        self.command = command
+        self.command = np.array(command)
         if self.last_step is not None and self.k >= self.last_step:
             self.finished = True
             self.get_logger().info(f'plant: finished after {self.k} steps '
                                    f'({self.steps.time_of(self.k)} s)')
             return
-        self.state = self.plant.advance(self.state, command, self.steps.dt)
+        self.state = self.plant.advance(self.state, self.command, self.steps.dt)
         self.k += 1
         self.measured = False
         self._dirs = {}
         self._progress()
         self._publish_clock()
 
-    def _command_vector(self, msg) -> np.ndarray:
-        if self.model == 'rigid_body':
-            return vector3(msg.wrench.torque)
-        return vector3(msg.twist.angular)
+    def _command_vector(self, msg) -> list:
+        v = msg.wrench.torque if self.model == 'rigid_body' else msg.twist.angular
+        return [v.x, v.y, v.z]
 
     # ---------------------------------------------------------------------- measurement
-    def _measure_and_publish(self, stamp, inertial: np.ndarray) -> None:
+    def _measure_and_publish(self, stamp_ns: int, inertial: np.ndarray) -> None:
         y, rate = self.plant.measure(self.state, inertial, self.rng)
-        cache = []
-        for i in range(self.nu):
-            msg = Vector3Stamped()
-            msg.header.stamp = stamp
-            msg.header.frame_id = BODY_FRAME
-            set_vector3(msg.vector, y[i])
-            cache.append(msg)
-        imu = Imu()
-        imu.header.stamp = stamp
-        imu.header.frame_id = BODY_FRAME
-        imu.orientation_covariance[0] = -1.0
-        imu.linear_acceleration_covariance[0] = -1.0
-        var = self.plant.config.rate_noise_std ** 2
-        imu.angular_velocity_covariance[0] = var
-        imu.angular_velocity_covariance[4] = var
-        imu.angular_velocity_covariance[8] = var
-        set_vector3(imu.angular_velocity, rate)
-        cache.append(imu)
-        truth = QuaternionStamped()
-        truth.header.stamp = stamp
-        truth.header.frame_id = WORLD_FRAME
-        q = truth.quaternion
+        write_stamp(self._stamp, stamp_ns)
+        for msg, v in zip(self._msgs_meas, y.tolist()):
+            set_vector3(msg.vector, v)
+        set_vector3(self._msg_imu.angular_velocity, rate.tolist())
+        q = self._msg_truth.quaternion
         q.x, q.y, q.z, q.w = matrix_to_quaternion(self.state.X)
-        cache.append(truth)
-        self._cache = cache
         self.measured = True
         self._progress()
         self._republish_measurements()
 
     def _republish_measurements(self) -> None:
-        for pub, msg in zip(self._pub_meas + [self._pub_imu, self._pub_truth], self._cache):
+        for pub, msg in zip(self._pub_meas, self._msgs_meas):
             pub.publish(msg)
+        self._pub_imu.publish(self._msg_imu)
+        self._pub_truth.publish(self._msg_truth)
 
     # ------------------------------------------------------------------------ real time
     def _on_timer(self) -> None:
@@ -299,7 +298,7 @@ class PlantNode(LoopNode):
             return
         if len(self._latest_dirs) == self.nu:
             self._measure_and_publish(
-                now.to_msg(), np.stack([self._latest_dirs[j] for j in range(self.nu)]))
+                now.nanoseconds, np.array([self._latest_dirs[j] for j in range(self.nu)]))
 
     def destroy_node(self) -> None:
         """Log the run statistics, then destroy the node."""

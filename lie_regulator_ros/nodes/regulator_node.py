@@ -27,11 +27,15 @@ Lockstep: the regulator decides step k when every input stamped t_k is in (valid
 ``lockstep_deadline`` s (wall) after the first of them; only the step after the last one
 can be next (a plant that insists on another step, re-publishing it, resynchronises the
 regulator with a fresh state); a repeated step re-publishes the cached command.  Real-time:
-a timer at control_period steps on the freshest valid inputs when a new Imu sample is in
-(dt from the Imu stamps), holds when an input is stale.  Callbacks never raise: an error
-is counted, logged (throttled) and, in a step, turned into a safe hold.
+a step runs as soon as a complete sample set (every direction with the stamp of a new Imu
+sample) is in, dt from the Imu stamps; a timer at control_period steps on the freshest
+valid inputs when a set does not complete and holds when an input is stale.  Callbacks
+never raise: an error is counted, logged (throttled) and, in a step, turned into a safe
+hold.
 """
 
+import array
+import math
 import time
 from typing import Any, Optional, Sequence
 
@@ -79,8 +83,9 @@ from .common import runtime_parameter_check
 from .common import sensor_qos
 from .common import set_vector3
 from .common import stamp_to_ns
-from .common import vector3
+from .common import stamped
 from .common import WORLD_FRAME
+from .common import write_stamp
 
 METRICS_LABEL = 'cost,rate_error_norm,command_norm'
 #: Regulator mode -> (command topic, message type).
@@ -183,6 +188,15 @@ class RegulatorNode(LoopNode):
         self._pub_metrics = self.create_publisher(Float64MultiArray, 'regulator/metrics',
                                                   monitor_qos())
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', monitor_qos())
+        # Outgoing per-step messages, built once; one shared stamp (see common.stamped).
+        self._stamp = TimeMsg()
+        self._msg_cmd = stamped(self._command_type, frame or 'base_link', self._stamp)
+        self._msg_delta = Float64MultiArray()
+        m = cfg.internal_model.state_dim
+        self._msg_delta.layout.dim = [MultiArrayDimension(label='delta', size=m, stride=m)]
+        self._msg_metrics = Float64MultiArray()
+        self._msg_metrics.layout.dim = [MultiArrayDimension(label=METRICS_LABEL, size=3,
+                                                            stride=3)]
         self.add_on_set_parameters_callback(
             runtime_parameter_check(self.SECTION, self._apply_parameters))
         steady = RclClock(clock_type=ClockType.STEADY_TIME)
@@ -265,14 +279,17 @@ class RegulatorNode(LoopNode):
     def _on_input(self, key: Any, msg: Any, field: str) -> None:
         try:
             self.received += 1
-            value = vector3(getattr(msg, field))
+            v = getattr(msg, field)
+            value = [v.x, v.y, v.z]
             stamp_ns = stamp_to_ns(msg.header.stamp)
             frame_id = msg.header.frame_id
             self._any_input = True
             if self.timing != LOCKSTEP:
-                verdict = self.gate.offer(key, value, stamp_ns, frame_id,
-                                          now_ns=self.get_clock().now().nanoseconds)
-                if not verdict.ok and verdict.reason != 'duplicate':
+                now_ns = self.get_clock().now().nanoseconds
+                verdict = self.gate.offer(key, value, stamp_ns, frame_id, now_ns=now_ns)
+                if verdict.ok:
+                    self._realtime_step(now_ns, on_arrival=True)
+                elif verdict.reason != 'duplicate':
                     self._log_rejection()
                 return
             self._lockstep_input(key, msg.header.stamp, value, stamp_ns, frame_id)
@@ -372,42 +389,67 @@ class RegulatorNode(LoopNode):
         self._decided_keys, self._received = self._received, set()
         self._pending_step = None
         now_ns = self.steps.ns(k)
-        self._run_step(k, self.gate.select(now_ns), self.steps.dt, self.steps.stamp(k),
-                       now_ns)
+        self._run_step(k, self.gate.select(now_ns), self.steps.dt, now_ns)
 
     def on_timer(self) -> None:
-        """Real-time tick: step on the freshest valid inputs, or hold (never raises)."""
+        """Real-time tick: cover a sample set that did not complete, or hold (never raises)."""
         try:
             now_ns = self.get_clock().now().nanoseconds
             self._tick = self.ticker.due(now_ns, self._tick)
-            if not self._any_input:
-                return                          # WAITING: nothing received yet
-            selection = self.gate.select(now_ns)
-            if selection.ok:
-                imu_ns = self.gate.latest(_IMU)[0]
-                if imu_ns == self._last_imu_ns:
-                    self.skipped_ticks += 1     # no new Imu: the plant holds the command
-                    return
-                self._last_imu_ns = ref_ns = imu_ns
-            else:
-                ref_ns = now_ns
-            dt0 = self.steps.dt
-            if self._last_ref_ns is None:
-                dt = dt0
-            else:
-                # Bounded, and quantised to dt0/100 (the internal model caches expm per dt).
-                raw = min(max((ref_ns - self._last_ref_ns) / 1e9, 0.0),
-                          self.gate.limits.timeout + dt0)
-                dt = round(raw / dt0 * 100.0) * dt0 / 100.0
-            self._last_ref_ns = ref_ns
-            self._run_step(self.k + 1, selection, dt, ns_to_stamp(ref_ns), ref_ns)
+            self._realtime_step(now_ns, on_arrival=False)
         except Exception as err:  # noqa: B902 - a callback must never raise
             self._callback_error('timer', err)
 
+    def _realtime_step(self, now_ns: int, on_arrival: bool) -> None:
+        """
+        Step in real time on the freshest valid inputs when a new Imu sample is in.
+
+        On arrival (an input was accepted): step as soon as every direction carries the
+        stamp of the newest Imu sample, the plant's complete set; no wait for a timer tick.
+        On the timer: step on what is there if the set has not completed within half a
+        period (a direction sample lost or rejected: the earlier one stands in), skip the
+        tick if no Imu is new, and hold when an input is stale.
+        """
+        if not self._any_input:
+            return                          # WAITING: nothing received yet
+        gate = self.gate
+        imu = gate.latest(_IMU)
+        new_imu = imu is not None and imu[0] != self._last_imu_ns
+        if on_arrival:
+            if not new_imu or now_ns - imu[0] > gate.timeout_ns:
+                return                      # nothing new, or a late sample: the timer decides
+            for i in range(self.nu):
+                sample = gate.latest(i)
+                if sample is None or sample[0] != imu[0]:
+                    return                  # the set is not complete yet
+            selection = gate.select(imu[0])
+            if not selection.ok:
+                return                      # an input is stale: the timer holds
+        else:
+            selection = gate.select(now_ns)
+            if selection.ok and not new_imu:
+                self.skipped_ticks += 1     # no new Imu: the plant holds the command
+                return
+            if selection.ok and now_ns - imu[0] < self.steps.dt_ns // 2:
+                return                      # just arrived: its set may still complete
+        if selection.ok:
+            self._last_imu_ns = ref_ns = imu[0]
+        else:
+            ref_ns = now_ns
+        dt0 = self.steps.dt
+        if self._last_ref_ns is None:
+            dt = dt0
+        else:
+            # Bounded, and quantised to dt0/100 (the internal model caches expm per dt).
+            raw = min(max((ref_ns - self._last_ref_ns) / 1e9, 0.0),
+                      gate.limits.timeout + dt0)
+            dt = round(raw / dt0 * 100.0) * dt0 / 100.0
+        self._last_ref_ns = ref_ns
+        self._run_step(self.k + 1, selection, dt, ref_ns)
+
     # --------------------------------------------------------------------------- step
-    def _run_step(self, k: int, selection: Selection, dt: float, stamp: TimeMsg,
-                  now_ns: int) -> None:
-        """Run one step (or the safe hold) and publish its outputs."""
+    def _run_step(self, k: int, selection: Selection, dt: float, now_ns: int) -> None:
+        """Run one step (or the safe hold) on the inputs of time now_ns; publish its outputs."""
         delta = self.state.delta
         command, state, info, reason = safe_step(self.regulator, self.state, selection,
                                                  self.nu, dt, self.feedforward)
@@ -417,8 +459,8 @@ class RegulatorNode(LoopNode):
         self.last_info = info
         self._last_step_wall = time.monotonic()
         if self.steps_done == 1:
-            self.get_logger().info(f'regulator: first step k = {k} (t = {stamp_to_ns(stamp)} '
-                                   'ns) with a fresh internal model')
+            self.get_logger().info(f'regulator: first step k = {k} (t = {now_ns} ns) with a '
+                                   'fresh internal model')
         if reason:
             self.holds += 1
             self.hold_counts[reason] = self.hold_counts.get(reason, 0) + 1
@@ -445,28 +487,25 @@ class RegulatorNode(LoopNode):
         checked = guard_command(command, self.regulator.config.command_limit)
         command = np.zeros(3) if checked is None else checked
         self.last_command = command
-        msg = self._command_type()
-        msg.header.stamp = stamp
-        msg.header.frame_id = self.values['body_frame'] or 'base_link'
-        set_vector3(msg.wrench.torque if self.mode == 'backstepping' else msg.twist.angular,
-                    command)
-        self._cached_command = msg
+        c = command.tolist()
+        msg = self._cached_command = self._msg_cmd
+        write_stamp(self._stamp, now_ns)
+        set_vector3(msg.wrench.torque if self.mode == 'backstepping' else msg.twist.angular, c)
         self._pub_cmd.publish(msg)
         if self._pub_delta is not None:
-            dmsg = Float64MultiArray()
-            dmsg.layout.dim = [MultiArrayDimension(label='delta', size=delta.size,
-                                                   stride=delta.size)]
-            dmsg.data = delta.tolist()
-            self._pub_delta.publish(dmsg)
-        rate_err = (float(np.linalg.norm(info.rate_error)) if info.rate_error is not None
+            dim = self._msg_delta.layout.dim[0]
+            if dim.size != delta.size:
+                dim.size = dim.stride = delta.size
+            self._msg_delta.data = array.array('d', delta.tobytes())
+            self._pub_delta.publish(self._msg_delta)
+        rate_err = (math.hypot(*info.rate_error.tolist()) if info.rate_error is not None
                     else float('nan'))
-        mmsg = Float64MultiArray()
-        mmsg.layout.dim = [MultiArrayDimension(label=METRICS_LABEL, size=3, stride=3)]
-        mmsg.data = [float(info.cost), rate_err, float(np.linalg.norm(command))]
-        self._pub_metrics.publish(mmsg)
+        self._msg_metrics.data = array.array('d', (float(info.cost), rate_err,
+                                                   math.hypot(*c)))
+        self._pub_metrics.publish(self._msg_metrics)
         if self._next_diag_ns is None or now_ns >= self._next_diag_ns:
             self._next_diag_ns = now_ns + self._diag_period_ns
-            self.publish_diagnostics(stamp)
+            self.publish_diagnostics(ns_to_stamp(now_ns))
 
     # ------------------------------------------------------------------------- errors
     def _log_rejection(self) -> None:

@@ -15,6 +15,8 @@ from ..config import PlantConfig
 from ..control.exosystem import Exosystem
 from ..lie.base import MatrixLieGroup
 from .plants import RigidBody, step_kinematic, step_rigid_body
+from . import scalar_so3
+from .scalar_so3 import magnus4_left_step, mul, rexp, RigidBodyStepper, transpose_apply
 
 _GAUSS = (0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0)
 
@@ -46,12 +48,45 @@ class ReferenceGenerator:
         """State at t0 with X_d(t0) = X_d0 and w(t0) = w0 of the exosystem."""
         return ReferenceState(float(t0), np.array(X_d0, dtype=float), self.exo.w0.copy())
 
+    def __post_init__(self) -> None:
+        """Pick the float path for SO(3) (the per-sample hot path of the exosystem node)."""
+        object.__setattr__(self, '_so3', self.group.name == 'SO3'
+                           and self.exo.velocity_dim == 3)
+        object.__setattr__(self, '_per_dt', {})
+
+    def _matrices(self, h: float) -> tuple:
+        """Return [C Phi(c1 h); C Phi(c2 h); Phi(h)] (6 + m, m) for one Magnus step; cached."""
+        mats = self._per_dt.get(h)
+        if mats is None:
+            exo = self.exo
+            if len(self._per_dt) > 64:      # real-time callers jitter dt: stay bounded
+                self._per_dt.clear()
+            mats = self._per_dt[h] = np.vstack([exo.C @ exo.transition(_GAUSS[0] * h),
+                                                exo.C @ exo.transition(_GAUSS[1] * h),
+                                                exo.transition(h)])
+        return mats
+
     def advance(self, state: ReferenceState, dt: float) -> ReferenceState:
         """Advance by dt (s) in `substeps` Magnus-4 steps."""
         g, exo = self.group, self.exo
         h = dt / self.substeps
-        phi1, phi2, phi = (exo.transition(c * h) for c in (*_GAUSS, 1.0))
         X_d, w = state.X_d, state.w
+        if self._so3:
+            stacked = self._matrices(h)
+            native = scalar_so3.NATIVE
+            if native is not None and w.dtype == np.float64 and w.ndim == 1:
+                X_n, w_n = np.empty((3, 3)), np.empty(w.shape)
+                native.reference_step(np.ascontiguousarray(X_d), np.ascontiguousarray(w),
+                                      stacked, h, self.substeps, X_n, w_n)
+                return ReferenceState(state.t + dt, X_n, w_n)
+            X = X_d.ravel().tolist()
+            for _ in range(self.substeps):
+                out = stacked @ w
+                a = out[:6].tolist()
+                X = magnus4_left_step(X, a[:3], a[3:], h)
+                w = out[6:]
+            return ReferenceState(state.t + dt, np.array(X).reshape(3, 3), w)
+        phi1, phi2, phi = (exo.transition(c * h) for c in (*_GAUSS, 1.0))
         for _ in range(self.substeps):
             A1 = g.hat(exo.velocity(phi1 @ w))
             A2 = g.hat(exo.velocity(phi2 @ w))
@@ -94,6 +129,15 @@ class SampledPlant:
         """Precompute the rigid body (validates the inertia)."""
         body = RigidBody(self.config.inertia) if self.config.model == 'rigid_body' else None
         object.__setattr__(self, 'body', body)
+        # SO(3): the float path (one vehicle per call, the plant node's hot path).
+        so3 = self.group.name == 'SO3'
+        object.__setattr__(self, '_so3', so3)
+        object.__setattr__(self, '_stepper', None if body is None or not so3 else
+                           RigidBodyStepper(body.J.tolist(), body.J_inv.tolist(),
+                                            self.config.substeps))
+        if body is not None:
+            object.__setattr__(self, '_J', np.ascontiguousarray(body.J, dtype=float))
+            object.__setattr__(self, '_J_inv', np.ascontiguousarray(body.J_inv, dtype=float))
 
     def initial_state(self, t0: float = 0.0) -> PlantState:
         """State at t0 from the configuration."""
@@ -109,7 +153,11 @@ class SampledPlant:
         inertial_directions: (nu, n); returns (y (nu, n), rate (k,)).  Noise (if the config
         has any) is drawn from `rng`.
         """
-        y = np.linalg.solve(state.X, inertial_directions.T).T
+        if self._so3:
+            R = state.X.ravel().tolist()
+            y = np.array([transpose_apply(R, d) for d in inertial_directions.tolist()])
+        else:
+            y = np.linalg.solve(state.X, inertial_directions.T).T
         rate = state.rate
         cfg = self.config
         if rng is not None and cfg.direction_noise_std > 0.0:
@@ -120,6 +168,27 @@ class SampledPlant:
 
     def advance(self, state: PlantState, command: np.ndarray, dt: float) -> PlantState:
         """Apply `command` (torque or body velocity, (k,)) held over dt (s)."""
+        if self._so3 and np.shape(command) == (3,) and state.X.shape == (3, 3):
+            # Float path; anything non-finite takes the checked numpy path (which raises).
+            v = np.asarray(command, dtype=float).tolist()
+            stepper = self._stepper
+            if stepper is not None:
+                rate = state.rate.tolist()
+                native = scalar_so3.NATIVE
+                if math.isfinite(sum(v) + sum(rate) + dt) and dt > 0.0 and native is not None:
+                    R, om = np.empty((3, 3)), np.empty(3)
+                    native.rigid_body_step(np.ascontiguousarray(state.X, dtype=float), rate,
+                                           v, dt, self._J, self._J_inv,
+                                           self.config.substeps, R, om)
+                    return PlantState(state.t + dt, R, om)
+                if math.isfinite(sum(v) + sum(rate) + dt) and dt > 0.0:
+                    R, rate = stepper.step(state.X.ravel().tolist(), rate, v, dt)
+                    return PlantState(state.t + dt, np.array(R).reshape(3, 3),
+                                      np.array(rate))
+            elif self.body is None and math.isfinite(sum(v) + dt) and dt > 0.0:
+                X = np.array(mul(state.X.ravel().tolist(),
+                                 rexp(dt * v[0], dt * v[1], dt * v[2]))).reshape(3, 3)
+                return PlantState(state.t + dt, X, np.array(v))
         if self.body is not None:
             R, rate = step_rigid_body(state.X, state.rate, command, dt, self.body,
                                       substeps=self.config.substeps)

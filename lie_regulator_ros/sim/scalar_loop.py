@@ -10,45 +10,15 @@ path, which pays numpy's per-call overhead on 3-vectors; both give the same traj
 round-off (test/sim/test_scalar_loop.py).
 """
 
-import math
 from typing import Callable, Optional, Sequence
 
 import numpy as np
 
 from ..config import Scenario
 from ..control.so3_kernel import SO3Kernel
-
-
-def _rexp(t0: float, t1: float, t2: float) -> tuple:
-    """Return exp(hat(t)) as 9 floats (row-major), Rodrigues without cancellation."""
-    half = 0.5 * math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-    q = math.sin(half) / half if half > 1e-8 else 1.0 - half * half / 6.0
-    a = q * math.cos(half)
-    b = 0.5 * q * q
-    return (1.0 - b * (t1 * t1 + t2 * t2), b * t0 * t1 - a * t2, b * t0 * t2 + a * t1,
-            b * t0 * t1 + a * t2, 1.0 - b * (t0 * t0 + t2 * t2), b * t1 * t2 - a * t0,
-            b * t0 * t2 - a * t1, b * t1 * t2 + a * t0, 1.0 - b * (t0 * t0 + t1 * t1))
-
-
-def _mul(r: Sequence[float], e: Sequence[float]) -> tuple:
-    """Return the product of two 3x3 matrices given as 9 floats (row-major)."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
-    e00, e01, e02, e10, e11, e12, e20, e21, e22 = e
-    return (r00 * e00 + r01 * e10 + r02 * e20, r00 * e01 + r01 * e11 + r02 * e21,
-            r00 * e02 + r01 * e12 + r02 * e22,
-            r10 * e00 + r11 * e10 + r12 * e20, r10 * e01 + r11 * e11 + r12 * e21,
-            r10 * e02 + r11 * e12 + r12 * e22,
-            r20 * e00 + r21 * e10 + r22 * e20, r20 * e01 + r21 * e11 + r22 * e21,
-            r20 * e02 + r21 * e12 + r22 * e22)
-
-
-def _dexpinv(th: Sequence[float], xi: Sequence[float]) -> tuple:
-    """Return xi + 1/2 th x xi + 1/12 th x (th x xi) (left-trivialised dexp^-1)."""
-    a0, a1, a2 = th
-    x0, x1, x2 = xi
-    c0, c1, c2 = a1 * x2 - a2 * x1, a2 * x0 - a0 * x2, a0 * x1 - a1 * x0
-    d0, d1, d2 = a1 * c2 - a2 * c1, a2 * c0 - a0 * c2, a0 * c1 - a1 * c0
-    return (x0 + 0.5 * c0 + d0 / 12.0, x1 + 0.5 * c1 + d1 / 12.0, x2 + 0.5 * c2 + d2 / 12.0)
+from .scalar_so3 import dexpinv as _dexpinv
+from .scalar_so3 import mul as _mul
+from .scalar_so3 import rexp as _rexp
 
 
 def make_field(scenario: Scenario, velocity_of_t: Callable[[float], np.ndarray]) -> Callable:

@@ -1,0 +1,105 @@
+"""
+Real-time regulator: a step runs on the arrival of a complete sample set, not on a tick.
+
+The callbacks are called directly (no executor, no timer), with stamps of the node's own
+clock, so each case is deterministic: the step happens inside the callback that completes
+the set (Imu last or a direction last); a set that never completes is stepped by a tick
+half a period later on the earlier direction sample (counted as fallback); no new Imu is a
+skipped tick; a stale input is a safe hold from the timer only.
+"""
+
+from geometry_msgs.msg import Vector3Stamped
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Imu
+
+from lie_regulator_ros.nodes.common import ns_to_stamp
+from lie_regulator_ros.nodes.regulator_node import RegulatorNode
+
+from .conftest import BACKSTEPPING
+
+DIRECTIONS = ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+
+
+@pytest.fixture
+def regulator(ros_context):
+    """Yield a real-time regulator node of the paper scenario (10 ms period)."""
+    node = RegulatorNode(context=ros_context,
+                         cli_args=['--ros-args', '--params-file', str(BACKSTEPPING)],
+                         parameter_overrides=[Parameter('timing', value='realtime')])
+    node._timer.cancel()            # the test calls on_timer itself
+    yield node
+    node.destroy_node()
+
+
+def _direction(i: int, stamp_ns: int) -> Vector3Stamped:
+    msg = Vector3Stamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = 'base_link'
+    msg.vector.x, msg.vector.y, msg.vector.z = DIRECTIONS[i]
+    return msg
+
+
+def _imu(stamp_ns: int) -> Imu:
+    msg = Imu()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = 'base_link'
+    msg.angular_velocity.x = 0.1
+    return msg
+
+
+def _now(node: RegulatorNode) -> int:
+    return node.get_clock().now().nanoseconds
+
+
+def test_steps_when_the_imu_completes_the_set(regulator):
+    for k in range(3):
+        t = _now(regulator)
+        regulator.on_direction(0, _direction(0, t))
+        regulator.on_direction(1, _direction(1, t))
+        assert regulator.steps_done == k
+        regulator.on_imu(_imu(t))
+        assert regulator.steps_done == k + 1 and regulator.run_state == 'ACTIVE'
+        assert regulator._last_imu_ns == t and regulator.fallback_steps == 0
+    regulator.on_timer()            # nothing new since the last step: a skipped tick
+    assert regulator.steps_done == 3 and regulator.skipped_ticks == 1
+
+
+def test_steps_when_a_direction_completes_the_set(regulator):
+    t = _now(regulator)
+    regulator.on_imu(_imu(t))
+    regulator.on_direction(0, _direction(0, t))
+    assert regulator.steps_done == 0
+    regulator.on_direction(1, _direction(1, t))
+    assert regulator.steps_done == 1
+
+
+def test_timer_covers_a_set_that_never_completes(regulator):
+    t0 = _now(regulator)
+    for i in range(2):
+        regulator.on_direction(i, _direction(i, t0))
+    regulator.on_imu(_imu(t0))
+    assert regulator.steps_done == 1
+    t1 = t0 + regulator.steps.dt_ns
+    regulator.on_direction(0, _direction(0, t1))     # direction 1 of t1 is lost
+    regulator.on_imu(_imu(t1))
+    assert regulator.steps_done == 1
+    # A tick waits half a period for the set, then steps on the earlier direction 1
+    # (the tick's time is given: on_timer would read the clock).
+    half = regulator.steps.dt_ns // 2
+    regulator._realtime_step(t1 + half - 1, on_arrival=False)
+    assert regulator.steps_done == 1
+    regulator._realtime_step(t1 + half, on_arrival=False)
+    assert regulator.steps_done == 2 and regulator.fallback_steps == 1
+    assert regulator.run_state == 'ACTIVE'
+
+
+def test_stale_inputs_hold_from_the_timer(regulator):
+    t_old = _now(regulator) - int(1e9)      # 1 s old: beyond input_timeout (50 ms)
+    for i in range(2):
+        regulator.on_direction(i, _direction(i, t_old))
+    regulator.on_imu(_imu(t_old))
+    assert regulator.steps_done == 0        # a late set is not stepped on arrival
+    regulator.on_timer()
+    assert regulator.steps_done == 1 and regulator.run_state == 'SAFE_HOLD'
+    assert regulator.hold_reason == 'stale'
