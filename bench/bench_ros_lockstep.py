@@ -140,7 +140,9 @@ def session(kind: str, executor_kind: str, domain: int, record: bool = False,
 
             def attach(probe: ros_pingpong.StepProbe) -> None:
                 plant.on_step = probe
-        if record:
+        if record == 'null':
+            recorder = NullRecorder(nodes, context=context)
+        elif record:
             from lie_regulator_ros.nodes.recorder_node import Recorder
             recorder = Recorder(bag_path=bag_dir, context=context)
         executor = ros_pingpong.make_executor(context, executor_kind)
@@ -167,6 +169,38 @@ def session(kind: str, executor_kind: str, domain: int, record: bool = False,
         for node in reversed(nodes + ([recorder] if recorder is not None else [])):
             node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+class NullRecorder:
+    """
+    Build a node that subscribes like the recorder (raw, with message info) and does nothing.
+
+    It holds one raw subscription per published topic of `nodes`, with the QoS the recorder
+    would request (bag/qos.py adapt_request_to_offers, keep_all) and an empty callback
+    taking (bytes, info): what rclpy costs to deliver every message once more in the
+    process, the floor of any rclpy-based in-process recorder.
+    """
+
+    def __new__(cls, nodes: list, *, context: Any) -> Any:
+        """Return the rclpy node (a plain Node with the subscriptions)."""
+        from rclpy.node import Node
+        from lie_regulator_ros.bag import qos as qos_mod
+        from lie_regulator_ros.nodes.recorder_node import _MessageInfoCallback
+        node = Node('null_recorder', context=context)
+        topics = {}
+        for n in nodes:
+            for pub in n.publishers:
+                if pub.topic_name not in ros_pingpong.IGNORED_TOPICS:
+                    topics[pub.topic_name] = pub.msg_type
+        node.subscribed_topics = []
+        for name, msg_type in sorted(topics.items()):
+            offers = qos_mod.profiles_from_endpoints(node.get_publishers_info_by_topic(name))
+            request = qos_mod.adapt_request_to_offers(offers, depth=None)
+            node.create_subscription(msg_type, name, _MessageInfoCallback(lambda d, i: None),
+                                     qos_mod.profile_to_rclpy(request), raw=True)
+            node.subscribed_topics.append(name)
+        node.close = lambda: None
+        return node
 
 
 def _spin_window(s: dict, warmup_s: float, window_s: float,
@@ -200,7 +234,7 @@ def measure(kind: str, executor_kind: str, warmup_s: float, window_s: float,
                'steps_per_cpu_s': 1e6 / probe.cpu_per_step_us, 'setup_s': s['setup_s']}
         if s['recorder'] is not None:
             meta = s['recorder'].close()
-            out['recorded_messages'] = meta.message_count if meta is not None else None
+            out['recorded_messages'] = getattr(meta, 'message_count', None)
         if kind == 'loop':
             out['watchdog_republished'] = s['plant'].watchdog_republished
             out['regulator_rejected'] = s['nodes'][2].rejected
@@ -267,11 +301,19 @@ def recorder_child(warmup_s: float, window_s: float, reps: int) -> dict:
                 res['rep'] = rep
                 runs.append(res)
         loss = 1.0 - _pair_ratio(runs, 'record', True, False, value='steps_per_cpu_s')
+        # rclpy's own share: the floor with and without a recorder that does nothing.
+        null_runs = []
+        for rep in range(reps):
+            for record in (('null', False) if rep % 2 == 0 else (False, 'null')):
+                res = measure('floor', 'events', warmup_s, window_s, DOMAIN_RECORDER,
+                              record=record)
+                res['rep'] = rep
+                null_runs.append(res)
         prof = None
         if loss >= TARGET_RECORDER_LOSS:
             prof = profile_run('loop', window_s, DOMAIN_RECORDER, record=True,
                                bag_dir=str(Path(tmp) / 'bag_profile'), top=25)
-    return {'fastdds_profile': profile, 'runs': runs, 'profile': prof}
+    return {'fastdds_profile': profile, 'runs': runs, 'null_runs': null_runs, 'profile': prof}
 
 
 def run_recorder(warmup_s: float, window_s: float, reps: int) -> dict:
@@ -491,6 +533,22 @@ def run(quick: bool) -> dict:
         with_recorder=with_r, without_recorder=without_r, loss_cpu=loss,
         loss_wall=1.0 - wall_kept, cpu_with_us_per_step=cpu_with,
         cpu_without_us_per_step=cpu_without))
+    null_runs = rec['null_runs']
+    per_step = 2 * loop_shape().nu + 9         # publications per step (see ros_pingpong)
+    cpu_null = _cpu_med(null_runs, record='null')
+    cpu_bare = _cpu_med(null_runs, record=False)
+    null_cost = cpu_null - cpu_bare
+    null_loss = 1.0 - _pair_ratio(null_runs, 'record', 'null', False, value='steps_per_cpu_s')
+    bound = null_cost / (cpu_without + null_cost)
+    rows.append(harness.row(
+        'rclpy\'s share of recording: the ping-pong floor with a recorder that subscribes '
+        'like ours (raw, keep_all, message info) and does nothing (EventsExecutor)',
+        f'{cpu_null:.0f} us CPU/step with, {cpu_bare:.0f} without: {null_cost:.0f} us per '
+        f'step ({null_cost / per_step:.1f} us per message; floor loss {null_loss:.0%}); on the '
+        f'loop this alone is a loss of {bound:.0%}',
+        f'recorder: {cpu_with - cpu_without:.0f} us per step', None, 'report', None,
+        null_cost_us_per_step=null_cost, null_floor_loss=null_loss,
+        loop_loss_lower_bound=bound))
     phases['recorder'] = time.perf_counter() - t1
 
     # Three processes (console scripts vs the ping-pong as processes).

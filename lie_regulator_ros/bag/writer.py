@@ -46,6 +46,8 @@ PROFILE = 'ros2'
 COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE}
 MIN_CHUNK_SIZE = 1024
+#: Messages between two reads of the flush clock in :meth:`BagWriter.write`.
+FLUSH_CHECK_EVERY = 32
 MAX_CHUNK_SIZE = 64 * 1024 * 1024
 PathLike = Union[str, os.PathLike]
 
@@ -127,9 +129,11 @@ class BagWriter:
             index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
             use_chunking=True, use_statistics=True, use_summary_offsets=True)
         self._mcap.start(profile=PROFILE, library=LIBRARY)
+        self._add_message = self._mcap.add_message
         self._schemas: Dict[str, int] = {}
         self._channels: Dict[str, int] = {}
         self._topics: Dict[str, TopicInfo] = {}
+        self._counts: Dict[str, int] = {}
         self._file = FileInfo(path=self.mcap_name)
         self._meta = BagMetadata(
             relative_file_paths=[self.mcap_name], files=[self._file],
@@ -175,6 +179,7 @@ class BagWriter:
                 metadata={'offered_qos_profiles': qos_mod.dump_profiles(profiles),
                           'topic_type_hash': type_description_hash})
             self._channels[name] = channel_id
+            self._counts[name] = 0
             self._topics[name] = TopicInfo(
                 name=name, type=type_name, serialization_format=serialization_format,
                 offered_qos_profiles=profiles, type_description_hash=type_description_hash)
@@ -198,18 +203,29 @@ class BagWriter:
         :raises KeyError: for an unregistered topic.
         :raises ValueError: if the writer is closed.
         """
-        log_time = max(0, int(log_time))
-        publish_time = log_time if publish_time is None else max(0, int(publish_time))
+        # The recorder's hot path (one call per recorded message): positional calls, int
+        # counters, and the flush clock read every FLUSH_CHECK_EVERY messages only.
+        if type(log_time) is not int or log_time < 0:
+            log_time = max(0, int(log_time))
+        if publish_time is None:
+            publish_time = log_time
+        elif type(publish_time) is not int or publish_time < 0:
+            publish_time = max(0, int(publish_time))
+        if type(data) is not bytes:
+            data = bytes(data)
         with self._lock:
-            self._check_open()
-            channel_id = self._channels[topic]
-            self._mcap.add_message(channel_id=channel_id, log_time=log_time, data=bytes(data),
-                                   publish_time=publish_time, sequence=int(sequence))
-            self._topics[topic].message_count += 1
+            if self._closed:
+                self._check_open()
+            self._add_message(self._channels[topic], log_time, data, publish_time,
+                              int(sequence))
+            self._counts[topic] += 1
             self._count += 1
-            self._start = min(self._start, log_time)
-            self._end = max(self._end, log_time)
-            if self._clock() - self._last_flush >= self.flush_period:
+            if log_time < self._start:
+                self._start = log_time
+            if log_time > self._end:
+                self._end = log_time
+            if not self._count % FLUSH_CHECK_EVERY and \
+                    self._clock() - self._last_flush >= self.flush_period:
                 self._flush_locked()
 
     def maybe_flush(self) -> bool:
@@ -244,13 +260,15 @@ class BagWriter:
     def topic_counts(self) -> Dict[str, int]:
         """Return messages written per topic."""
         with self._lock:
-            return {name: t.message_count for name, t in self._topics.items()}
+            return dict(self._counts)
 
     def metadata(self) -> BagMetadata:
         """Return the bag metadata as of now (``bag_size`` = current MCAP file size)."""
         with self._lock:
             meta = self._meta
             meta.message_count = self._count
+            for name, topic in self._topics.items():
+                topic.message_count = self._counts[name]
             meta.topics = list(self._topics.values())
             if self._count:
                 meta.starting_time = self._start

@@ -18,7 +18,9 @@ topic. Log time = the message's ``received_timestamp`` (or the node clock with
 ``use_sim_time``), publish time = its ``source_timestamp``.
 
 Nothing is lost on the recorder's side: each callback also takes up to ``drain_batch`` more
-queued messages (far fewer executor round trips), the reader history is keep_all, and
+queued messages (far fewer executor round trips; after a drain that found the queue empty
+the next ``DRAIN_BACKOFF`` messages of that topic skip the attempt), the reader history is
+keep_all, and
 :func:`configure_fastdds_reader_limits` (called by :func:`main`; call it before
 ``rclpy.init`` when embedding :class:`Recorder` in another process) lifts Fast DDS's default
 cap of 5000 unread samples per reader, beyond which even reliable keep_all readers drop data.
@@ -125,6 +127,10 @@ def configure_fastdds_reader_limits(environ: Optional[MutableMapping[str, str]] 
         return None
     environ[FASTDDS_PROFILES_ENV] = str(path)
     return str(path)
+
+
+#: Messages of a topic after an empty drain that skip the next drain attempt.
+DRAIN_BACKOFF = 16
 
 
 class RecorderConfigError(ValueError):
@@ -422,22 +428,30 @@ class Recorder(Node):
 
     def _make_callback(self, topic: str):
         writer = self._writer
+        write = writer.write
         use_clock = self.get_parameter('use_sim_time').value
         batch = self._config['drain_batch']
+        # Draining pays one take attempt per message; when a drain finds the queue empty
+        # (the executor keeps up, e.g. a lockstep loop), the next DRAIN_BACKOFF messages
+        # skip it.  A backlog is drained again within DRAIN_BACKOFF messages.
+        skip = [0]
 
         def record(data: bytes, info: Dict[str, Any]) -> None:
             received = info.get('received_timestamp') or 0
             if use_clock or received <= 0:
                 received = self.get_clock().now().nanoseconds
-            source = info.get('source_timestamp') or received
-            writer.write(topic, data, received, source)
+            write(topic, data, received, info.get('source_timestamp') or received)
 
         def callback(data: bytes, info: Dict[str, Any]) -> None:
             try:
                 record(data, info)
+                if skip[0]:
+                    skip[0] -= 1
+                    return
                 # Take what else is queued now, without a trip through the executor per
                 # message (rclpy's wait-set rebuild dominates the cost per message).
                 sub = self._subs.get(topic)
+                taken_any = False
                 for _ in range(batch):
                     if sub is None:
                         break
@@ -448,7 +462,10 @@ class Recorder(Node):
                         break
                     if taken is None:
                         break
+                    taken_any = True
                     record(taken[0], taken[1])
+                if not taken_any:
+                    skip[0] = DRAIN_BACKOFF
             except ValueError:
                 self._dropped += 1  # a message taken after close(): nothing to write to
 
