@@ -75,6 +75,10 @@ class SO3Kernel:
             t0, t1, t2 = dt * b0, dt * b1, dt * b2
         th2 = t0 * t0 + t1 * t1 + t2 * t2
         half = 0.5 * math.sqrt(th2)
+        if half == math.inf:
+            # An infinite rate: math.sin would raise; a NaN attitude makes the law non-finite,
+            # so the step holds like the numpy reference path (which propagates NaN).
+            return [math.nan] * 9
         q = math.sin(half) / half if half > 1e-8 else 1.0 - half * half / 6.0
         a = q * math.cos(half)            # sin(theta) / theta
         b = 0.5 * q * q                   # (1 - cos theta) / theta^2

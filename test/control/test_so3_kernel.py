@@ -52,3 +52,22 @@ def test_kernel_falls_back_to_hold_on_nonfinite_input():
     u, nxt, info = reg.step(state, np.array([[np.nan, 0.0, 0.0], [0.0, 1.0, 0.0]]),
                             np.zeros(3), 0.01)
     assert info.held and np.all(u == 0.0) and np.all(np.isfinite(nxt.delta))
+
+
+@pytest.mark.filterwarnings('ignore:invalid value encountered:RuntimeWarning')
+@pytest.mark.parametrize('bad', [np.inf, -np.inf, np.nan])
+def test_kernel_holds_on_nonfinite_rate_like_reference(bad):
+    """An Inf rate holds (math.sin(inf) would raise) exactly as the numpy path does."""
+    meas = MeasurementModel(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+    cfg = RegulatorConfig(mode='backstepping', gains=Gains(2.0, 0.4, 2.0),
+                          internal_model=EXO, measurements=meas)
+    fast, ref = SampledRegulator(cfg), SampledRegulator(cfg, fast=False)
+    y = np.eye(3)[:2]
+    _u, state, _info = fast.step(fast.initial_state(), y, np.array([0.1, 0.2, 0.3]), 0.01)
+    rate = np.array([0.1, bad, 0.3])
+    uf, sf, inf = fast.step(state, y, rate, 0.01)
+    ur, sr, inr = ref.step(state, y, rate, 0.01)
+    assert inf.held and inr.held and np.all(uf == 0.0) and np.all(ur == 0.0)
+    np.testing.assert_allclose(sf.delta, sr.delta, atol=1e-12)
+    np.testing.assert_allclose(sf.attitude, sr.attitude, atol=1e-12)
+    np.testing.assert_array_equal(sf.last_rate, sr.last_rate)
