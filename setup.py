@@ -1,9 +1,37 @@
 from glob import glob
+import sys
 
+from setuptools import Extension
 from setuptools import find_packages
 from setuptools import setup
 
 package_name = 'lie_regulator_ros'
+
+
+def native_extensions():
+    """
+    Return the optional compiled SO(3) kernel (lie_regulator_ros/control/_so3_native.c).
+
+    It needs numpy's headers at build time; without numpy or without a working compiler
+    (optional=True) the package installs without it and runs the pure-Python kernel.
+    """
+    try:
+        import numpy
+    except ImportError:
+        print('lie_regulator_ros: numpy not importable at build time, '
+              'building without the native SO(3) kernel', file=sys.stderr)
+        return []
+    # No FMA contraction: the C code mirrors the Python kernel's rounding step by step.
+    args = [] if sys.platform == 'win32' else ['-ffp-contract=off']
+    return [Extension(
+        package_name + '.control._so3_native',
+        sources=[package_name + '/control/_so3_native.c'],
+        include_dirs=[numpy.get_include()],
+        define_macros=[('NPY_NO_DEPRECATED_API', 'NPY_1_7_API_VERSION')],
+        extra_compile_args=args,
+        optional=True,
+    )]
+
 
 # The single list of executables; test/test_colcon_layout.py reads it from this file.
 CONSOLE_SCRIPTS = [
@@ -18,6 +46,7 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    ext_modules=native_extensions(),
     data_files=[
         ('share/ament_index/resource_index/packages',
             ['resource/' + package_name]),

@@ -184,10 +184,14 @@ class SampledRegulator:
 
     fast=True evaluates the SO(3) modes with :class:`.so3_kernel.SO3Kernel` (float
     arithmetic); fast=False with the batched numpy laws of :mod:`.so3` (the reference).
+    native=True (with fast=True) runs the compiled step of ``_so3_native`` when it is
+    available (:data:`.so3_kernel.BACKEND`), with the Python kernel as its fallback;
+    native=False always uses the Python kernel.  :attr:`backend` tells which one runs.
     """
 
     config: RegulatorConfig
     fast: bool = True
+    native: bool = True
 
     def __post_init__(self) -> None:
         """Build the fast SO(3) kernel for the SO(3) modes (same results, ~10x cheaper)."""
@@ -203,6 +207,22 @@ class SampledRegulator:
         object.__setattr__(self, '_linear_prediction', cfg.command_prediction == 'linear')
         object.__setattr__(self, '_limit', None if cfg.command_limit is None
                            else cfg.command_limit.tolist())
+        native_step = None
+        if kernel is not None and self.native:
+            native_step = kernel.native_step(self._linear_prediction, self._limit,
+                                             cfg.anti_windup, RegulatorState, StepInfo)
+        object.__setattr__(self, '_native_step', native_step)
+
+    def __reduce__(self) -> tuple:
+        """Pickle and copy by the constructor arguments (the compiled kernel is rebuilt)."""
+        return type(self), (self.config, self.fast, self.native)
+
+    @property
+    def backend(self) -> str:
+        """Which code takes a step: 'native' (compiled), 'python' (kernel) or 'numpy'."""
+        if self._native_step is not None:
+            return 'native'
+        return 'numpy' if self._kernel is None else 'python'
 
     def initial_state(self, attitude: Optional[np.ndarray] = None,
                       delta: Optional[np.ndarray] = None) -> RegulatorState:
@@ -238,6 +258,11 @@ class SampledRegulator:
         replaces the gyro-propagated estimate.  Returns (command (k,), next state, info).
         """
         if self._kernel is not None and attitude is None:
+            if self._native_step is not None:
+                # None: a case the compiled step leaves to the Python kernel (hold, odd input).
+                out = self._native_step(state, y, rate, dt)
+                if out is not None:
+                    return out
             return self._kernel_step(state, y, rate, dt)
         cfg = self.config
         X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude

@@ -6,15 +6,42 @@ Computes exactly what :meth:`SampledRegulator.step` computes with the batched nu
 update) but on Python floats for the 3-vectors and with one stacked numpy product for the
 internal model, which makes one step ~10x cheaper than the general path.  Equality with the
 reference laws is tested to 1e-12 (test/control/test_so3_kernel.py).
+
+The compiled extension ``_so3_native`` (``_so3_native.c``, built by setup.py when a compiler
+is available) computes a whole regulator step from the same constants; this module is its
+reference and its fallback.  :data:`BACKEND` says which one SampledRegulator uses:
+'native' when the extension imports, 'python' when it is not built or when the environment
+variable ``LIE_REGULATOR_NATIVE=0`` disables it (read at import).
 """
 
 import math
-from typing import Optional
+import os
+from typing import Callable, Optional
 
 import numpy as np
 
 from .exosystem import Exosystem
 from .so3 import LAW_COEFFICIENTS
+
+#: Environment variable that disables the compiled kernel when set to '0'.
+NATIVE_ENV = 'LIE_REGULATOR_NATIVE'
+
+
+def _load_native() -> tuple[Optional[object], str]:
+    """Import the compiled kernel unless disabled; return (module or None, why not)."""
+    if os.environ.get(NATIVE_ENV, '').strip() == '0':
+        return None, f'disabled by {NATIVE_ENV}=0'
+    try:
+        from . import _so3_native
+    except ImportError as exc:     # not built (no compiler at install time): Python kernel
+        return None, f'not built ({exc})'
+    return _so3_native, ''
+
+
+#: The compiled module, or None (then NATIVE_UNAVAILABLE says why).
+native_module, NATIVE_UNAVAILABLE = _load_native()
+#: Kernel backend of SampledRegulator's SO(3) step: 'native' or 'python'.
+BACKEND = 'python' if native_module is None else 'native'
 
 
 class SO3Kernel:
@@ -59,6 +86,28 @@ class SO3Kernel:
             mats = (np.vstack([exo.C, self._CS_CCt2[0], A]), np.ascontiguousarray(G))
             self._per_dt[dt] = mats
         return mats
+
+    def native_step(self, linear_prediction: bool, limit: Optional[list], anti_windup: bool,
+                    state_type: type, info_type: type) -> Optional[Callable]:
+        """
+        Return the compiled step(state, y, rate, dt) of this configuration, or None.
+
+        None when the extension is unavailable (see :data:`BACKEND`).  The compiled step
+        returns (command, state_type instance, info_type instance) like
+        SampledRegulator._kernel_step, or None where the Python kernel must take the step
+        (inputs other than float64 arrays of the expected shapes, non-float dt, non-finite
+        law output); limit: 3 per-axis bounds or None.
+        """
+        if native_module is None:
+            return None
+        kernel = native_module.Kernel(
+            backstepping=self.backstepping, coning=self.coning,
+            coefficients=(self.c_sigma, self.c_gamma, self.c_beta),
+            gains=(self.k_p, self.k_i, self.k_d), refs=self.refs, inertia=self.J,
+            cc=self._cc, state_dim=self.exo.state_dim, matrices=self._matrices,
+            linear_prediction=linear_prediction, limit=limit, anti_windup=anti_windup,
+            state_type=state_type, info_type=info_type)
+        return kernel.step
 
     def propagate(self, R: list, last_rate: Optional[list], rate: list, dt: float) -> list:
         """R (9 floats, row-major) times exp of the rotation increment since the last rate."""

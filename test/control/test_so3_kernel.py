@@ -1,4 +1,4 @@
-"""The fast SO(3) kernel equals the reference numpy path of SampledRegulator.step."""
+"""The Python SO(3) kernel equals the reference numpy path (the native one: test_so3_native)."""
 
 import numpy as np
 import pytest
@@ -24,7 +24,7 @@ def test_kernel_matches_reference(mode, law, limit):
                             X_r=random_rotation(rng), weights=np.array([1.0, 0.5, 0.8]))
     cfg = RegulatorConfig(mode=mode, gains=Gains(2.0, 0.4, 2.0), internal_model=EXO,
                           measurements=meas, law=law, inertia=J, command_limit=limit)
-    fast, ref = SampledRegulator(cfg), SampledRegulator(cfg, fast=False)
+    fast, ref = SampledRegulator(cfg, native=False), SampledRegulator(cfg, fast=False)
     assert fast._kernel is not None and ref._kernel is None
     sf = sr = fast.initial_state(attitude=random_rotation(rng),
                                  delta=rng.normal(size=EXO.state_dim))
@@ -61,7 +61,7 @@ def test_kernel_holds_on_nonfinite_rate_like_reference(bad):
     meas = MeasurementModel(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
     cfg = RegulatorConfig(mode='backstepping', gains=Gains(2.0, 0.4, 2.0),
                           internal_model=EXO, measurements=meas)
-    fast, ref = SampledRegulator(cfg), SampledRegulator(cfg, fast=False)
+    fast, ref = SampledRegulator(cfg, native=False), SampledRegulator(cfg, fast=False)
     y = np.eye(3)[:2]
     _u, state, _info = fast.step(fast.initial_state(), y, np.array([0.1, 0.2, 0.3]), 0.01)
     rate = np.array([0.1, bad, 0.3])
