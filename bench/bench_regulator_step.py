@@ -7,7 +7,9 @@ inputs (uniform random R, R_d, y_i = R^T R_d y°_i, normal Omega and delta), in 
 rounds so that machine noise hits every variant alike:
 
 * node step (kernel): ``SampledRegulator(cfg).step(state, y, rate, dt)`` as the regulator
-  node calls it (fast float kernel; the returned state is fed to the next call);
+  node calls it (the compiled kernel when built, else the Python float kernel; the row
+  names the backend, ``LIE_REGULATOR_NATIVE=0`` forces Python; the returned state is fed
+  to the next call);
 * node step (numpy reference): the same with ``SampledRegulator(cfg, fast=False)``;
 * SO(3) law (numpy): :func:`lie_regulator_ros.control.so3.backstepping_law`;
 * general Theorem 1 law on SO(3): ``theorem1_law(lie.SO3, ...)`` and the node step of a
@@ -162,8 +164,10 @@ def run(quick: bool) -> dict:
     def pp(s: dict) -> str:
         return f"p50 {harness.fmt_us(s['p50_us'])}, p99 {harness.fmt_us(s['p99_us'])}"
 
+    # 'native' (compiled _so3_native) or 'python' (no extension, or LIE_REGULATOR_NATIVE=0)
+    backend = SampledRegulator(scenario.regulator).backend
     rows = [
-        harness.row('SO(3) backstepping step as the node calls it (kernel): p50',
+        harness.row(f'SO(3) backstepping step as the node calls it (kernel: {backend}): p50',
                     pp(k), pp(tb) + ' (printed transcription)', None,
                     f'p50 <= {P50_TARGET_US:g} us', k['p50_us'] <= P50_TARGET_US,
                     package_us=k, baseline_us=tb),
@@ -198,6 +202,7 @@ def run(quick: bool) -> dict:
         'stats_us': stats, 'calls_per_variant': per_variant, 'rounds': rounds,
         'distinct_inputs': n_inputs, 'timer_overhead_ns': overhead,
         'gc_enabled': gc_enabled, 'wall_s': wall, 'dt': dt, 'law': scenario.regulator.law,
+        'kernel_backend': backend,
         'per_round_ratio_transcription_over_kernel': round_ratios,
     }
     notes = [
