@@ -9,7 +9,8 @@ space := $() $()
 SUPPORTED_TEXT := $(subst $(space),$(comma)$(space),$(SUPPORTED_PYTHONS))
 VENV := .venv
 VPY := $(VENV)/bin/python
-INSTALL_INPUTS := requirements.txt setup.py
+# The C kernel is built by the editable install: a change to it reinstalls (rebuilds).
+INSTALL_INPUTS := requirements.txt setup.py lie_regulator_ros/control/_so3_native.c
 INSTALL_HASH := $(shell cat $(INSTALL_INPUTS) 2>/dev/null | sha256sum | cut -c1-16)
 STAMP := $(VENV)/.installed-$(INSTALL_HASH)
 DEMO_CONFIG ?= config/paper_so3_backstepping.yaml
