@@ -1,10 +1,43 @@
 from glob import glob
+import sys
 
 from setuptools import Extension
 from setuptools import find_packages
 from setuptools import setup
 
 package_name = 'lie_regulator_ros'
+
+
+def native_extensions():
+    """
+    Return the optional compiled hot paths; each has a pure-Python fallback.
+
+    * control/_so3_native.c: the SO(3) regulator step (needs numpy's headers at build time);
+    * sim/_scalar_so3_native.c: the SO(3) plant and reference steps (CPython API only).
+
+    optional=True: without a working compiler the package installs without them.
+    """
+    # No FMA contraction: the C code mirrors the Python reference's rounding step by step.
+    args = [] if sys.platform == 'win32' else ['-ffp-contract=off']
+    extensions = [Extension(package_name + '.sim._scalar_so3_native',
+                            sources=[package_name + '/sim/_scalar_so3_native.c'],
+                            extra_compile_args=args, optional=True)]
+    try:
+        import numpy
+    except ImportError:
+        print('lie_regulator_ros: numpy not importable at build time, '
+              'building without the native SO(3) regulator kernel', file=sys.stderr)
+        return extensions
+    extensions.append(Extension(
+        package_name + '.control._so3_native',
+        sources=[package_name + '/control/_so3_native.c'],
+        include_dirs=[numpy.get_include()],
+        define_macros=[('NPY_NO_DEPRECATED_API', 'NPY_1_7_API_VERSION')],
+        extra_compile_args=args,
+        optional=True,
+    ))
+    return extensions
+
 
 # The single list of executables; test/test_colcon_layout.py reads it from this file.
 CONSOLE_SCRIPTS = [
@@ -15,19 +48,11 @@ CONSOLE_SCRIPTS = [
     'lie-regulator = lie_regulator_ros.cli:main',
 ]
 
-#: Optional compiled hot paths (pure Python fallbacks when they do not build).
-EXT_MODULES = [
-    # No FMA contraction: the C code mirrors the Python reference's rounding.
-    Extension(package_name + '.sim._scalar_so3_native',
-              sources=[package_name + '/sim/_scalar_so3_native.c'],
-              extra_compile_args=['-ffp-contract=off'], optional=True),
-]
-
 setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
-    ext_modules=EXT_MODULES,
+    ext_modules=native_extensions(),
     data_files=[
         ('share/ament_index/resource_index/packages',
             ['resource/' + package_name]),
