@@ -157,19 +157,24 @@ def test_entry_points_match_setup_py(colcon_install):
     assert installed == console_scripts()
 
 
-def test_native_kernel_built_and_used(colcon_install, ros_domain_id):
-    """The colcon build compiles the optional C kernel, and the installed package runs it."""
+@pytest.mark.parametrize('subpackage, module, probe', [
+    ('control', '_so3_native', 'from lie_regulator_ros.control import so3_kernel as k; '
+     'print(k.BACKEND, k.native_module.__file__)'),
+    ('sim', '_scalar_so3_native', 'from lie_regulator_ros.sim import scalar_so3 as k; '
+     "print('native' if k.NATIVE else 'python', k.NATIVE.__file__ if k.NATIVE else '-')"),
+])
+def test_native_kernel_built_and_used(colcon_install, ros_domain_id, subpackage, module,
+                                      probe):
+    """The colcon build compiles the optional C kernels, and the installed package runs them."""
     site = _site_packages(colcon_install)
-    built = sorted((site / PACKAGE / 'control').glob('_so3_native*'))
+    built = sorted((site / PACKAGE / subpackage).glob(module + '*'))
     cc = (sysconfig.get_config_var('CC') or 'cc').split()[0]
     if not built and shutil.which(cc) is None and not os.environ.get('CI'):
         pytest.skip('no C compiler (%s): the package installs without the native kernel' % cc)
-    assert built, 'colcon did not build lie_regulator_ros/control/_so3_native'
-    code = ('from lie_regulator_ros.control import so3_kernel as k; '
-            'print(k.BACKEND, k.native_module.__file__)')
+    assert built, f'colcon did not build lie_regulator_ros/{subpackage}/{module}'
     env = _ros_env(colcon_install, ros_domain_id)
     env.pop('LIE_REGULATOR_NATIVE', None)
-    out = subprocess.run([sys.executable, '-c', code], env=env, cwd=colcon_install,
+    out = subprocess.run([sys.executable, '-c', probe], env=env, cwd=colcon_install,
                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     backend, path = out.stdout.split()
