@@ -62,6 +62,8 @@ class ExosystemNode(LoopNode):
         self._msgs.append(stamped(QuaternionStamped, WORLD_FRAME, self._stamp))
         # [C; C S] w = (velocity C w, acceleration C S w) in one product
         self._vel_acc = np.vstack([exo.C, exo.C @ exo.S])
+        self._vectors = [msg.vector for msg in self._msgs[:-1]]    # fixed sub-messages
+        self._quaternion = self._msgs[-1].quaternion
         self.stale = 0
         self.republished = 0
         qos = sensor_qos(self.timing)
@@ -91,12 +93,16 @@ class ExosystemNode(LoopNode):
 
     def _fill(self, stamp_ns: int) -> None:
         """Write the current step's outputs into the reused messages."""
-        gen, st = self.generator, self.state
+        st = self.state
         write_stamp(self._stamp, stamp_ns)
-        vectors = gen.directions(st).tolist() + (self._vel_acc @ st.w).reshape(2, -1).tolist()
-        for msg, v in zip(self._msgs, vectors):
-            set_vector3(msg.vector, v)
-        q = self._msgs[-1].quaternion
+        values = self.generator.directions(st).tolist()
+        va = (self._vel_acc @ st.w).tolist()
+        half = len(va) // 2
+        values.append(va[:3])
+        values.append(va[half:half + 3])
+        for vec, (x, y, z) in zip(self._vectors, values):
+            vec.x, vec.y, vec.z = x, y, z
+        q = self._quaternion
         q.x, q.y, q.z, q.w = matrix_to_quaternion(st.X_d)
         self._filled = True
 
