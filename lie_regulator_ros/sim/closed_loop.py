@@ -26,7 +26,8 @@ from ..control.measurements import so3_body_measurements
 from ..control.regulator import SampledRegulator
 from ..control.theorem1 import theorem1_law
 from .components import ReferenceGenerator, SampledPlant
-from .integrators import rkmk4_step, so3_rkmk4_step
+from . import batched_so3
+from .integrators import rkmk4_step
 from .scalar_loop import run_scalar
 
 MODES = ('continuous', 'sampled')
@@ -194,48 +195,12 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
     rigid = scenario.plant.model == 'rigid_body'
     if initial_rates is not None and not rigid:
         raise ValueError('initial_rates: only for a rigid_body plant')
+    has_model = _has_internal_model(scenario)
+    w_pad = (1,) * len(batch)
     if rigid:
-        J_true = scenario.plant.inertia
-        J_true_inv = np.linalg.inv(J_true)
         rate0 = np.broadcast_to(
             scenario.plant.initial_rate if initial_rates is None
             else np.asarray(initial_rates, dtype=float), batch + (3,))
-        z = np.concatenate([rate0, delta0], axis=-1)
-
-        def field(t, Rs, zz):
-            R, R_d = Rs[..., 0, :, :], Rs[..., 1, :, :]
-            om, d = zz[..., :3], zz[..., 3:]
-            w = w_of_t(t)
-            y = so3_body_measurements(R, R_d, meas.y_ring)
-            out = so3_laws.backstepping_law(R, om, y, d, reg.inertia, reg.gains, model, meas,
-                                            law=reg.law)
-            om_dot = (out.torque - np.cross(om, om @ J_true.T)) @ J_true_inv.T
-            om_d = np.einsum('...ba,b->...a', R_d, exo_true.velocity(w))
-            return (np.stack([om, om_d], axis=-2),
-                    np.concatenate([om_dot, out.delta_dot], axis=-1))
-    elif g.name == 'SO3':
-        z = delta0
-
-        def field(t, Rs, d):
-            R, R_d = Rs[..., 0, :, :], Rs[..., 1, :, :]
-            y = so3_body_measurements(R, R_d, meas.y_ring)
-            om, d_dot = so3_laws.kinematic_law(R, y, d, reg.gains, model, meas)
-            om_d = np.einsum('...ba,b->...a', R_d, exo_true.velocity(w_of_t(t)))
-            return np.stack([om, om_d], axis=-2), d_dot
-    else:
-        z = delta0
-
-        def gen_field(t, Xs, d):
-            X, X_d = Xs
-            y = np.einsum('...ab,ib->...ia', np.linalg.solve(X, X_d), meas.y_ring)
-            u, d_dot = theorem1_law(g, X, y, d, reg.gains, model, meas)
-            u_d = g.hat(exo_true.velocity(w_of_t(t)))
-            xi_d = g.vee(g.adjoint(g.inverse(X_d), u_d))
-            return (u, xi_d), d_dot
-
-    so3_fast = g.name == 'SO3'
-    state = (np.stack([X0, X_d0], axis=-3) if so3_fast else (X0, X_d0)), z
-    has_model = _has_internal_model(scenario)
 
     def metrics_of(w, X, X_d, zz):
         # w: (..., m) exosystem state broadcastable against the batch of X, X_d, zz
@@ -252,56 +217,97 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
         out['internal_model_error'] = _metric_norm(w - delta) if has_model else None
         return out
 
-    rec: dict[str, list] = {k: [] for k in ('t', 'X', 'X_d', 'z', 'metrics')}
-    w_pad = (1,) * len(batch)
-
-    def record(k, st):
-        Xs, zz = st
-        X, X_d = (Xs[..., 0, :, :], Xs[..., 1, :, :]) if so3_fast else Xs
-        rec['t'].append(k * dt)
-        if full_state:
-            rec['X'].append(X)
-            rec['X_d'].append(X_d)
-            rec['z'].append(zz)
-        else:
-            w_k = w_of_t(k * dt)
-            rec['metrics'].append(metrics_of(w_k.reshape(w_pad + w_k.shape), X, X_d, zz))
-
     start = time.perf_counter()
-    if so3_fast and batch == ():
-        # One trajectory: the float path (same scheme, same result to round-off).
-        def on_record(k, X, X_d, rate, delta):
-            record(k, (np.stack([X, X_d]), np.concatenate([rate, delta])))
+    if g.name == 'SO3':
+        if batch == ():
+            # One trajectory: the float path (same scheme, same result to round-off).
+            rec: dict[str, list] = {k: [] for k in ('t', 'X', 'X_d', 'z')}
 
-        run_scalar(scenario, n, dt, X0, X_d0, rate0 if rigid else None, delta0,
-                   lambda t: exo_true.velocity(w_of_t(t)), on_record, record_every, progress)
-        n_loop = 0
-    else:
-        record(0, state)
-        n_loop = n
-    for k in range(n_loop):
-        if so3_fast:
-            state = so3_rkmk4_step(field, k * dt, state[0], state[1], dt)
+            def on_record(k, X, X_d, rate, delta):
+                rec['t'].append(k * dt)
+                rec['X'].append(X)
+                rec['X_d'].append(X_d)
+                rec['z'].append(np.concatenate([rate, delta]))
+
+            run_scalar(scenario, n, dt, X0, X_d0, rate0 if rigid else None, delta0,
+                       lambda t: exo_true.velocity(w_of_t(t)), on_record, record_every,
+                       progress)
+            wall = time.perf_counter() - start
+            t = np.asarray(rec['t'])
+            X, X_d, zs = (np.asarray(rec[key]) for key in ('X', 'X_d', 'z'))
         else:
-            Xs, zz = rkmk4_step(gen_field, k * dt, state[0], state[1], dt, (g, g))
-            state = (tuple(Xs), zz)
-        if (k + 1) % record_every == 0 or k + 1 == n:
-            record(k + 1, state)
-        if progress is not None and k % max(1, n // 100) == 0:
-            progress(k / n)
-    wall = time.perf_counter() - start
-    t = np.asarray(rec['t'])
-    if not full_state:
-        metrics = {key: (None if rec['metrics'][0][key] is None
-                         else np.asarray([m_k[key] for m_k in rec['metrics']]))
-                   for key in ('attitude_error', 'rate_error', 'internal_model_error')}
-        return Trajectory(t, {}, metrics, 'continuous', dt, wall, n)
-    X, X_d, zs = (np.asarray(rec[key]) for key in ('X', 'X_d', 'z'))
+            # A batch: the structure-of-arrays path (shared reference, component rows).
+            size = math.prod(batch)
+            run = batched_so3.run_batch(
+                scenario, n, dt, X0.reshape(size, 3, 3), scenario.exosystem_initial,
+                rate0.reshape(size, 3) if rigid else None, delta0.reshape(size, m), w_of_t,
+                record_every, full_state, has_model, progress)
+            wall = time.perf_counter() - start
+            t = run.t
+            T = len(t)
+            if not full_state:
+                metrics = {key: None if v is None else v.reshape((T,) + batch)
+                           for key, v in run.metrics.items()}
+                return Trajectory(t, {}, metrics, 'continuous', dt, wall, n)
+            X = run.X.reshape((T,) + batch + (3, 3))
+            X_d = np.broadcast_to(run.X_d.reshape((T,) + w_pad + (3, 3)),
+                                  X.shape).copy()
+            zs = np.concatenate([run.rate, run.delta], axis=-1).reshape((T,) + batch + (-1,))
+    else:
+        X, X_d, zs, t, wall = _generic_continuous(scenario, n, dt, X0, X_d0, delta0, w_of_t,
+                                                  record_every, progress, start)
     w = np.stack([w_of_t(ti) for ti in t])
+    w_b = w.reshape(w.shape[:1] + w_pad + w.shape[1:])
+    metrics = metrics_of(w_b, X, X_d, zs)
+    if not full_state:
+        return Trajectory(t, {}, metrics, 'continuous', dt, wall, n)
     states = {'X': X, 'X_d': X_d, 'w': w}
     states['delta'] = zs[..., 3:] if rigid else zs
     if rigid:
         states['rate'] = zs[..., :3]
-    w_b = w.reshape(w.shape[:1] + w_pad + w.shape[1:])
-    metrics = metrics_of(w_b, X, X_d, zs)
     return Trajectory(t, states, metrics, 'continuous', dt, wall, n)
+
+
+def _generic_continuous(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
+                        X_d0: np.ndarray, delta0: np.ndarray,
+                        w_of_t: _ExactExosystemState, record_every: int,
+                        progress: Optional[Callable[[float], None]],
+                        start: float) -> tuple:
+    """
+    Integrate a kinematic plant on any matrix group with the generic RKMK4 step.
+
+    Returns the recorded (X (T, ..., n, n), X_d (T, ..., n, n), delta (T, ..., m), t (T,),
+    wall time since start).
+    """
+    g = scenario.group
+    reg = scenario.regulator
+    exo_true, model, meas = scenario.exosystem, reg.internal_model, reg.measurements
+
+    def gen_field(t, Xs, d):
+        X, X_d = Xs
+        y = np.einsum('...ab,ib->...ia', np.linalg.solve(X, X_d), meas.y_ring)
+        u, d_dot = theorem1_law(g, X, y, d, reg.gains, model, meas)
+        u_d = g.hat(exo_true.velocity(w_of_t(t)))
+        xi_d = g.vee(g.adjoint(g.inverse(X_d), u_d))
+        return (u, xi_d), d_dot
+
+    rec: dict[str, list] = {k: [] for k in ('t', 'X', 'X_d', 'z')}
+
+    def record(k, Xs, zz):
+        rec['t'].append(k * dt)
+        rec['X'].append(Xs[0])
+        rec['X_d'].append(Xs[1])
+        rec['z'].append(zz)
+
+    state = (X0, X_d0), delta0
+    record(0, *state)
+    for k in range(n):
+        Xs, zz = rkmk4_step(gen_field, k * dt, state[0], state[1], dt, (g, g))
+        state = (tuple(Xs), zz)
+        if (k + 1) % record_every == 0 or k + 1 == n:
+            record(k + 1, *state)
+        if progress is not None and k % max(1, n // 100) == 0:
+            progress(k / n)
+    wall = time.perf_counter() - start
+    X, X_d, zs = (np.asarray(rec[key]) for key in ('X', 'X_d', 'z'))
+    return X, X_d, zs, np.asarray(rec['t']), wall
