@@ -92,6 +92,32 @@ def _cols_times(R: np.ndarray, v: np.ndarray, out: np.ndarray, tmp: np.ndarray) 
     _add(out, tmp, out=out)
 
 
+def _harmonic_pairs(S: np.ndarray, C: np.ndarray) -> Optional[np.ndarray]:
+    """
+    Return the frequencies f (n_f, k, 1) if (S, C) has the harmonic layout, else None.
+
+    The layout of :func:`~lie_regulator_ros.control.exosystem.harmonic_exosystem`: the
+    first 2 n_f k states are pairs (c, s) ordered by frequency then axis, S = blockdiag
+    [[0, -f], [f, 0]], C reads c into its axis; the remaining states (a constant term) have
+    S = 0 and any C.  Then S delta and C delta are a few row operations instead of dense
+    products (:meth:`_Block.model_linear`).
+    """
+    k, m = C.shape
+    n_pair = int(np.count_nonzero(S)) // 2
+    if n_pair == 0 or n_pair % k or 2 * n_pair > m:
+        return None
+    f = np.array([S[2 * p + 1, 2 * p] for p in range(n_pair)])
+    S_exp = np.zeros_like(S)
+    C_exp = np.array(C, dtype=float)
+    C_exp[:, :2 * n_pair] = 0.0
+    for p in range(n_pair):
+        S_exp[2 * p + 1, 2 * p], S_exp[2 * p, 2 * p + 1] = f[p], -f[p]
+        C_exp[p % k, 2 * p] = 1.0
+    if not (np.array_equal(S, S_exp) and np.array_equal(C, C_exp) and np.all(f != 0.0)):
+        return None
+    return f.reshape(n_pair // k, k, 1)
+
+
 class _Law:
     """Constants of one scenario's closed loop (controller, plant, internal model)."""
 
@@ -109,6 +135,11 @@ class _Law:
         self.CCS = np.ascontiguousarray(np.vstack([C, C @ S]))
         self.SG = np.ascontiguousarray(np.hstack([S, 2.0 * C.T]))
         self.CCt2 = np.ascontiguousarray(2.0 * C @ C.T)
+        self.pairs = _harmonic_pairs(S, C)
+        if self.pairs is not None:
+            n_pair = self.pairs.size
+            self.C_rest = np.ascontiguousarray(C[:, 2 * n_pair:])
+            self.G_rest = np.ascontiguousarray(2.0 * C[:, 2 * n_pair:].T)
         self.J = np.ascontiguousarray(reg.inertia, dtype=float)
         self.J_true = np.ascontiguousarray(scenario.plant.inertia, dtype=float)
         self.J_true_inv = np.ascontiguousarray(np.linalg.inv(self.J_true))
@@ -211,7 +242,7 @@ class _Block:
         v1, v2 = self.v1, self.v2
         delta, beta = Z[:m], Z[m:]
         P6 = self.P6
-        _gemm(law.CCS, delta, P6)
+        self.model_linear(delta)
         D = P6[:3]
         _rows_times(R, D, bd, v1)                      # R^T Delta
         hk = 0.5 * law.k_i
@@ -219,7 +250,7 @@ class _Block:
             _add(bd, alpha, out=self.xi)               # Omega^c
             _mul_(sig, hk, out=v2)
             _cols_times(R, v2, beta, v1)               # beta = (k_I/2) R sigma
-            _gemm(law.SG, Z, self.kdl)
+            self.model_rate(Z)
             return
         x = self.x
         _sub(om, bd, out=x)
@@ -235,7 +266,7 @@ class _Block:
         dd = self.dd
         _gemm(law.CCt2, beta, dd)
         _add(dd, P6[3:], out=dd)                       # Delta' = C S delta + 2 C C^T beta
-        _gemm(law.SG, Z, self.kdl)             # delta'
+        self.model_rate(Z)                             # delta'
         # u = R^T Delta' - Omega x R^T Delta + c_gamma k_p M (Omega~ + alpha)
         u = self.v3
         _rows_times(R, dd, u, v1)
@@ -264,6 +295,43 @@ class _Block:
         _cross(om, v1, dd, self.s1)
         _sub(v2, dd, out=v2)
         _gemm(law.J_true_inv, v2, kom)
+
+    def model_linear(self, delta: np.ndarray) -> None:
+        """Write C delta, C S delta into self.P6 (6, n) (and S delta into self.kdl)."""
+        law = self.law
+        P6 = self.P6
+        if law.pairs is None:
+            _gemm(law.CCS, delta, P6)
+            return
+        f = law.pairs
+        n_f, k = f.shape[:2]
+        n_pair = n_f * k
+        dv = delta[:2 * n_pair].reshape(n_f, k, 2, self.n)
+        kv = self.kdl[:2 * n_pair].reshape(n_f, k, 2, self.n)
+        _mul_(dv[:, :, 1], f, out=kv[:, :, 0])
+        np.negative(kv[:, :, 0], out=kv[:, :, 0])      # (S delta)_c = -f s
+        _mul_(dv[:, :, 0], f, out=kv[:, :, 1])         # (S delta)_s = f c
+        np.add.reduce(dv[:, :, 0], axis=0, out=P6[:3])
+        np.add.reduce(kv[:, :, 0], axis=0, out=P6[3:])
+        if law.C_rest.shape[1]:
+            _gemm(law.C_rest, delta[2 * n_pair:], self.v1)
+            _add(P6[:3], self.v1, out=P6[:3])
+
+    def model_rate(self, Z: np.ndarray) -> None:
+        """Write delta' = S delta + 2 C^T beta into self.kdl; Z = [delta; beta] (m + 3, n)."""
+        law = self.law
+        if law.pairs is None:
+            _gemm(law.SG, Z, self.kdl)
+            return
+        f = law.pairs
+        n_f, k = f.shape[:2]
+        n_pair = n_f * k
+        beta = Z[law.m:]
+        kv = self.kdl[:2 * n_pair].reshape(n_f, k, 2, self.n)
+        _mul_(beta, 2.0, out=self.v1)
+        _add(kv[:, :, 0], self.v1, out=kv[:, :, 0])
+        if law.C_rest.shape[1]:
+            _gemm(law.G_rest, beta, self.kdl[2 * n_pair:])
 
     # ------------------------------------------------------------------ group
     def _exp_right(self, th: np.ndarray, out: np.ndarray) -> None:

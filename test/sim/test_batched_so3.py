@@ -124,3 +124,40 @@ def test_large_rotation_steps_and_progress():
         np.testing.assert_allclose(X[:, b], one.states['X'], atol=1e-12)
         np.testing.assert_allclose(batch.states['rate'][:, b], one.states['rate'],
                                    rtol=1e-13, atol=1e-11)
+
+
+@pytest.mark.parametrize('name', ['paper_so3_backstepping', 'paper_so3_kinematic'])
+@pytest.mark.parametrize('variant', ['constant_term', 'constant', 'none'])
+def test_internal_model_variants(name, variant):
+    """Harmonic model with a constant term (row-operation path) and S = 0 models (dense)."""
+    scenario = _scenario(name)
+    if variant == 'constant_term':
+        scenario = scenario_with(scenario, '/**', include_constant=True)
+        assert batched_so3._harmonic_pairs(scenario.regulator.internal_model.S,
+                                           scenario.regulator.internal_model.C) is not None
+    else:
+        scenario = scenario_with(scenario, 'regulator', internal_model=variant)
+    R0, rates, deltas = _starts(scenario, 3, seed=4)
+    batch = _single(scenario, R0, rates, deltas, duration=0.5, dt=0.01, full_state=False)
+    for b in range(3):
+        one = _single(scenario, R0[b], None if rates is None else rates[b], deltas[b],
+                      duration=0.5, dt=0.01, full_state=False)
+        for key in METRICS:
+            if one.metrics[key] is None:
+                assert batch.metrics[key] is None
+            else:
+                np.testing.assert_allclose(batch.metrics[key][:, b], one.metrics[key],
+                                           rtol=0.0, atol=1e-12, err_msg=key)
+
+
+def test_harmonic_layout_detection():
+    """Only the exact harmonic layout takes the row-operation path."""
+    exo = _scenario('paper_so3_backstepping').regulator.internal_model
+    f = batched_so3._harmonic_pairs(exo.S, exo.C)
+    np.testing.assert_array_equal(f[:, :, 0], [[1.0] * 3, [5.0] * 3, [7.0] * 3])
+    C = exo.C.copy()
+    C[0, 1] = 0.5                                      # reads a sine component too
+    assert batched_so3._harmonic_pairs(exo.S, C) is None
+    S = exo.S.copy()
+    S[0, 3], S[3, 0] = 0.1, -0.1                       # couples two pairs
+    assert batched_so3._harmonic_pairs(S, exo.C) is None
