@@ -31,6 +31,10 @@ from .integrators import rkmk4_step
 from .scalar_loop import run_scalar
 
 MODES = ('continuous', 'sampled')
+#: Continuous SO(3) batches up to this size run the float path once per trajectory: below
+#: ~6 trajectories its ~90 us per trajectory-step beats the batched path's fixed ~0.5 ms
+#: of numpy calls per step (bench/bench_monte_carlo.py).
+SCALAR_MAX_BATCH = 4
 
 
 @dataclass
@@ -219,25 +223,36 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
 
     start = time.perf_counter()
     if g.name == 'SO3':
-        if batch == ():
-            # One trajectory: the float path (same scheme, same result to round-off).
-            rec: dict[str, list] = {k: [] for k in ('t', 'X', 'X_d', 'z')}
+        size = math.prod(batch)
+        if batch == () or 0 < size <= SCALAR_MAX_BATCH:
+            # One (or a few) trajectories: the float path (same scheme, same result to
+            # round-off), one run per trajectory.
+            def scalar_run(i: int) -> tuple:
+                rec: dict[str, list] = {k: [] for k in ('t', 'X', 'X_d', 'z')}
 
-            def on_record(k, X, X_d, rate, delta):
-                rec['t'].append(k * dt)
-                rec['X'].append(X)
-                rec['X_d'].append(X_d)
-                rec['z'].append(np.concatenate([rate, delta]))
+                def on_record(k, X, X_d, rate, delta):
+                    rec['t'].append(k * dt)
+                    rec['X'].append(X)
+                    rec['X_d'].append(X_d)
+                    rec['z'].append(np.concatenate([rate, delta]))
 
-            run_scalar(scenario, n, dt, X0, X_d0, rate0 if rigid else None, delta0,
-                       lambda t: exo_true.velocity(w_of_t(t)), on_record, record_every,
-                       progress)
+                sub = (None if progress is None
+                       else (lambda f: progress((i + f) / max(1, size))))
+                run_scalar(scenario, n, dt, X0.reshape(-1, 3, 3)[i],
+                           scenario.exosystem_initial,
+                           rate0.reshape(-1, 3)[i] if rigid else None,
+                           delta0.reshape(-1, m)[i],
+                           lambda t: exo_true.velocity(w_of_t(t)), on_record, record_every,
+                           sub)
+                return tuple(np.asarray(rec[key]) for key in ('t', 'X', 'X_d', 'z'))
+
+            runs = [scalar_run(i) for i in range(max(1, size))]
             wall = time.perf_counter() - start
-            t = np.asarray(rec['t'])
-            X, X_d, zs = (np.asarray(rec[key]) for key in ('X', 'X_d', 'z'))
+            t = runs[0][0]
+            X, X_d, zs = (np.stack([r[j] for r in runs], axis=1).reshape(
+                (len(t),) + batch + runs[0][j].shape[1:]) for j in (1, 2, 3))
         else:
             # A batch: the structure-of-arrays path (shared reference, component rows).
-            size = math.prod(batch)
             run = batched_so3.run_batch(
                 scenario, n, dt, X0.reshape(size, 3, 3), scenario.exosystem_initial,
                 rate0.reshape(size, 3) if rigid else None, delta0.reshape(size, m), w_of_t,

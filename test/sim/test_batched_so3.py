@@ -8,11 +8,13 @@ from scipy.spatial.transform import Rotation
 
 from lie_regulator_ros.config import load_scenario, scenario_with
 from lie_regulator_ros.sim import batched_so3
-from lie_regulator_ros.sim.closed_loop import _ExactExosystemState, simulate
+from lie_regulator_ros.sim.closed_loop import _ExactExosystemState, SCALAR_MAX_BATCH, simulate
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
 SCENARIOS = ['paper_so3_backstepping', 'paper_so3_uncertain_inertia', 'paper_so3_kinematic']
 METRICS = ('attitude_error', 'rate_error', 'internal_model_error')
+#: Batches larger than SCALAR_MAX_BATCH take the structure-of-arrays path.
+N = SCALAR_MAX_BATCH + 2
 
 
 def _scenario(name: str, **regulator):
@@ -38,10 +40,10 @@ def _single(scenario, R0, rate, delta, **kw):
 def test_batched_metrics_equal_single_trajectories(name):
     """full_state=False: the per-step metrics of a batch equal those of each single run."""
     scenario = _scenario(name, direction_weights=[1.0, 0.6])
-    R0, rates, deltas = _starts(scenario, 4, seed=11)
+    R0, rates, deltas = _starts(scenario, N, seed=11)
     batch = _single(scenario, R0, rates, deltas, duration=1.5, dt=0.01, full_state=False)
     assert batch.states == {}
-    for b in range(4):
+    for b in range(N):
         one = _single(scenario, R0[b], None if rates is None else rates[b], deltas[b],
                       duration=1.5, dt=0.01, full_state=False)
         np.testing.assert_allclose(batch.t, one.t)
@@ -49,7 +51,7 @@ def test_batched_metrics_equal_single_trajectories(name):
             if one.metrics[key] is None:
                 assert batch.metrics[key] is None
                 continue
-            assert batch.metrics[key].shape == (len(batch.t), 4)
+            assert batch.metrics[key].shape == (len(batch.t), N)
             np.testing.assert_allclose(batch.metrics[key][:, b], one.metrics[key],
                                        rtol=0.0, atol=1e-12, err_msg=key)
 
@@ -58,8 +60,8 @@ def test_batched_metrics_equal_single_trajectories(name):
 def test_batched_states_equal_single_trajectories(name):
     """full_state=True with record_every: states and metrics, in today's shapes."""
     scenario = _scenario(name)
-    R0, rates, deltas = _starts(scenario, 6, seed=5)
-    shape = (2, 3)
+    R0, rates, deltas = _starts(scenario, 2 * N, seed=5)
+    shape = (2, N)
     batch = _single(scenario, R0.reshape(shape + (3, 3)),
                     None if rates is None else rates.reshape(shape + (3,)),
                     deltas.reshape(shape + (-1,)), duration=1.0, dt=0.01, record_every=7)
@@ -71,8 +73,8 @@ def test_batched_states_equal_single_trajectories(name):
     assert batch.states['delta'].shape == (T,) + shape + (m,)
     assert batch.states['w'].shape == (T, scenario.exosystem.state_dim)
     assert ('rate' in batch.states) == (rates is not None)
-    for b in range(6):
-        i, j = divmod(b, 3)
+    for b in range(2 * N):
+        i, j = divmod(b, N)
         one = _single(scenario, R0[b], None if rates is None else rates[b], deltas[b],
                       duration=1.0, dt=0.01, record_every=7)
         for key in ('X', 'X_d', 'delta', 'rate'):
@@ -111,8 +113,8 @@ def test_blocks_printed_law_and_inputs_untouched():
 def test_large_rotation_steps_and_progress():
     """Fast tumbling (|Omega| dt ~ 0.5 rad per step) still matches; progress is reported."""
     scenario = _scenario('paper_so3_backstepping')
-    R0, _, deltas = _starts(scenario, 3, seed=8)
-    rates = np.array([[50.0, 0.0, 0.0], [0.0, -30.0, 20.0], [1e-9, 0.0, 0.0]])
+    R0, rates, deltas = _starts(scenario, N, seed=8)
+    rates[:3] = [[50.0, 0.0, 0.0], [0.0, -30.0, 20.0], [1e-9, 0.0, 0.0]]
     seen = []
     batch = _single(scenario, R0, rates, deltas, duration=0.2, dt=0.01, full_state=True,
                     progress=seen.append)
@@ -137,9 +139,9 @@ def test_internal_model_variants(name, variant):
                                            scenario.regulator.internal_model.C) is not None
     else:
         scenario = scenario_with(scenario, 'regulator', internal_model=variant)
-    R0, rates, deltas = _starts(scenario, 3, seed=4)
+    R0, rates, deltas = _starts(scenario, N, seed=4)
     batch = _single(scenario, R0, rates, deltas, duration=0.5, dt=0.01, full_state=False)
-    for b in range(3):
+    for b in range(N):
         one = _single(scenario, R0[b], None if rates is None else rates[b], deltas[b],
                       duration=0.5, dt=0.01, full_state=False)
         for key in METRICS:
@@ -161,3 +163,23 @@ def test_harmonic_layout_detection():
     S = exo.S.copy()
     S[0, 3], S[3, 0] = 0.1, -0.1                       # couples two pairs
     assert batched_so3._harmonic_pairs(S, exo.C) is None
+
+
+@pytest.mark.parametrize('full_state', [True, False])
+def test_small_batches_take_the_float_path_with_the_same_result(full_state):
+    """Up to SCALAR_MAX_BATCH trajectories: one float run each, same shapes and values."""
+    scenario = _scenario('paper_so3_backstepping')
+    R0, rates, deltas = _starts(scenario, N, seed=9)
+    big = _single(scenario, R0, rates, deltas, duration=0.3, dt=0.01, record_every=4,
+                  full_state=full_state)
+    small = _single(scenario, R0[:2], rates[:2], deltas[:2], duration=0.3, dt=0.01,
+                    record_every=4, full_state=full_state)
+    np.testing.assert_allclose(small.t, big.t)
+    assert small.states.keys() == big.states.keys()
+    for key, value in small.states.items():
+        ref = big.states[key] if key == 'w' else big.states[key][:, :2]
+        assert value.shape == ref.shape
+        np.testing.assert_allclose(value, ref, rtol=0.0, atol=1e-12, err_msg=key)
+    for key in METRICS:
+        np.testing.assert_allclose(small.metrics[key], big.metrics[key][:, :2], rtol=0.0,
+                                   atol=1e-12, err_msg=key)
