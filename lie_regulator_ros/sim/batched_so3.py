@@ -32,7 +32,9 @@ import numpy as np
 
 from ..config import Scenario
 from ..control.so3 import LAW_COEFFICIENTS
-from .scalar_loop import _dexpinv, _mul, _rexp
+from .scalar_so3 import dexpinv as _dexpinv
+from .scalar_so3 import mul as _mul
+from .scalar_so3 import rexp as _rexp
 
 #: Largest number of trajectories integrated in one set of buffers.
 MAX_BLOCK = 16384
