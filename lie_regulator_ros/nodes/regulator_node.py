@@ -24,9 +24,10 @@ internal model without innovation: :func:`~lie_regulator_ros.control.regulator.s
 States WAITING -> ACTIVE <-> SAFE_HOLD and every reason code: docs/safety.md.
 
 Lockstep: the regulator decides step k when every input stamped t_k is in (valid or not) or
-``lockstep_deadline`` s (wall) after the first of them; only the step after the last one
-can be next (a plant that insists on another step, re-publishing it, resynchronises the
-regulator with a fresh state); a repeated step re-publishes the cached command.  Real-time:
+``lockstep_deadline`` s (wall, checked every quarter of it) after the first of them; only
+the step after the last one can be next (a plant that insists on another step,
+re-publishing it, resynchronises the regulator with a fresh state); a repeated step
+re-publishes the cached command.  Real-time:
 a step runs as soon as a complete sample set (every direction with the stamp of a new Imu
 sample) is in, dt from the Imu stamps; a timer at control_period steps on the freshest
 valid inputs when a set does not complete and holds when an input is stale.  Callbacks
@@ -102,6 +103,11 @@ LOG_THROTTLE_S = 2.0
 _IMU = RATE_KEY
 _VEL = VELOCITY_KEY
 _ACC = ACCELERATION_KEY
+
+
+#: Deadline checks per lockstep_deadline: a step is decided 1 to 1 + 1/DEADLINE_CHECKS
+#: deadlines after its first input when an input is missing.
+DEADLINE_CHECKS = 4
 
 
 class RegulatorNode(LoopNode):
@@ -203,9 +209,11 @@ class RegulatorNode(LoopNode):
         self._diag_timer = self.create_timer(values['diagnostics_period'],
                                              self._on_diag_timer, clock=steady)
         if self.timing == LOCKSTEP:
-            self._deadline = self.create_timer(values['lockstep_deadline'],
-                                               self.on_deadline, clock=steady)
-            self._deadline.cancel()
+            # A periodic check, not a one-shot timer re-armed per step: re-arming wakes the
+            # executor's timer thread every step (~5 % of the loop's CPU).
+            self._deadline = self.create_timer(
+                values['lockstep_deadline'] / DEADLINE_CHECKS, self._on_deadline_check,
+                clock=steady)
         else:
             self.ticker = RealtimeTicker(self.steps.dt_ns)
             self._tick = 0                  # timer period index (ticker.due's 'current')
@@ -235,8 +243,7 @@ class RegulatorNode(LoopNode):
         self.hold_detail = ''
         self._any_input = False
         self._next_diag_ns: Optional[int] = None     # ROS time of the next diagnostics
-        if hasattr(self, '_deadline'):
-            self._deadline.cancel()
+        self._pending_since: Optional[float] = None    # monotonic time of its first input
 
     @property
     def rejected(self) -> int:
@@ -257,10 +264,9 @@ class RegulatorNode(LoopNode):
         if 'diagnostics_period' in changes:
             self._diag_timer.timer_period_ns = int(values['diagnostics_period'] * 1e9)
         if 'lockstep_deadline' in changes and self.timing == LOCKSTEP:
-            self._deadline.timer_period_ns = int(values['lockstep_deadline'] * 1e9)
-            self._deadline.cancel()
-            if self._pending_step is not None:
-                self._deadline.reset()
+            self._deadline.timer_period_ns = int(values['lockstep_deadline'] / DEADLINE_CHECKS
+                                                 * 1e9)
+            self._deadline.reset()
         self.get_logger().info(f'regulator: parameters changed: {changes}')
 
     # ------------------------------------------------------------------------- inputs
@@ -328,7 +334,7 @@ class RegulatorNode(LoopNode):
             return
         if self._pending_step is None:
             self._pending_step = j
-            self._deadline.reset()
+            self._pending_since = time.monotonic()
         self._received.add(key)
         verdict = self.gate.offer(key, value, stamp_ns, frame_id)
         if not verdict.ok and verdict.reason != 'duplicate':
@@ -353,10 +359,16 @@ class RegulatorNode(LoopNode):
         self._resync_step, self._resync_votes = None, 0
         return True
 
+    def _on_deadline_check(self) -> None:
+        """Periodic check: the pending step's deadline is over -> :meth:`on_deadline`."""
+        since = self._pending_since
+        if since is not None and \
+                time.monotonic() - since >= self.values['lockstep_deadline']:
+            self.on_deadline()
+
     def on_deadline(self) -> None:
         """Lockstep deadline: decide the pending step with the inputs at hand."""
         try:
-            self._deadline.cancel()
             self._take_queued()
             if self._pending_step is not None:
                 self.deadline_steps += 1
@@ -384,7 +396,7 @@ class RegulatorNode(LoopNode):
 
     def _decide(self) -> None:
         """Decide the pending lockstep step (complete set or deadline)."""
-        self._deadline.cancel()
+        self._pending_since = None
         k = self._pending_step
         self._decided_keys, self._received = self._received, set()
         self._pending_step = None
