@@ -6,8 +6,9 @@ Benchmark: bag replay at ``--rate 1`` and ``--rate 2``, and the recorder's cost 
   set-up), interleaved pairs, the demo's own ``steps/s`` line; medians.
 * Replay: the bag of the first recorded demo is replayed with
   :class:`lie_regulator_ros.bag.replay.BagPlayer` (what ``lie-regulator replay`` runs) to an
-  in-process raw subscriber of every topic, at rates 1 and 2 (interleaved repetitions),
-  timing :meth:`BagPlayer.run`. Two timelines of the same messages: as recorded (the
+  in-process raw subscriber of every topic (keep_all, on its own executor, drained and
+  counted after the run), at rates 1 and 2 (interleaved repetitions), timing
+  :meth:`BagPlayer.run`. Two timelines of the same messages: as recorded (the
   lockstep demo runs several times faster than real time, so the messages come at several
   thousand per second) and re-timed to the simulated time (log time = the step stamp, what
   a real-time 100 Hz loop records: 1300 messages/s), the first 10 s of it. Reported: wall
@@ -99,7 +100,7 @@ def retime_to_stamps(bag: Path, out: Path, window_s: float) -> dict:
 def time_replay(bag: Path, rate: float, domain: int) -> dict:
     """Replay ``bag`` at ``rate`` to an in-process sink; return wall time and counts."""
     import rclpy
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from lie_regulator_ros.bag.replay import BagPlayer
     from lie_regulator_ros.bag.rostypes import import_message_type
     from lie_regulator_ros.nodes.common import make_executor
@@ -111,6 +112,10 @@ def time_replay(bag: Path, rate: float, domain: int) -> dict:
     finally:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = saved or 'LOCALHOST'
     executor = make_executor(context, 'events')
+    # The sink has its own executor, spun only after the run: during the run it costs the
+    # player what a subscriber in another process would (delivery into its keep_all reader
+    # history), not a share of the player's thread (a lockstep bag holds ~15k messages/s).
+    sink_executor = make_executor(context, 'events')
     node = rclpy.create_node('bench_player', context=context)
     sink = rclpy.create_node('bench_sink', context=context)
     received = [0]
@@ -120,26 +125,27 @@ def time_replay(bag: Path, rate: float, domain: int) -> dict:
 
     try:
         player = BagPlayer(node, bag, rate=rate, clock_frequency=100.0)
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
         for topic, pub in player.publishers.items():
             sink.create_subscription(import_message_type(player.reader.topics[topic].type),
                                      topic, count, qos, raw=True)
         executor.add_node(node)
-        executor.add_node(sink)
+        sink_executor.add_node(sink)
         player.wait_for_subscribers(10.0, executor=executor)
         duration_s = player.reader.metadata.duration / 1e9
         t0 = time.perf_counter()
         published = player.run(executor=executor)
         wall = time.perf_counter() - t0
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 10.0
         while received[0] < published and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.01)
+            sink_executor.spin_once(timeout_sec=0.01)
         player.close()
         return {'rate': rate, 'wall_s': wall, 'bag_duration_s': duration_s,
                 'ideal_s': duration_s / rate, 'published': published,
                 'received': received[0]}
     finally:
         executor.shutdown(timeout_sec=1.0)
+        sink_executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         sink.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -151,6 +157,8 @@ def run(quick: bool) -> dict:
         print(f'[{NAME}] {msg}', flush=True)
 
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    from lie_regulator_ros.nodes.recorder_node import configure_fastdds_reader_limits
+    configure_fastdds_reader_limits()        # the sink's keep_all history holds a whole run
     domain = int(os.environ.get('ROS_DOMAIN_ID', DEFAULT_DOMAIN))
     sim_s = 3.0 if quick else DEMO_SIM_S
     pairs = 1 if quick else 3
@@ -225,7 +233,8 @@ def run(quick: bool) -> dict:
         f'the recorder costs {cpu_per_step_us:.0f} us of CPU per step '
         f'({cpu_per_step_us / 13:.0f} us per recorded message).',
         'Replay timing is BagPlayer.run() to an in-process raw subscriber of every topic '
-        '(EventsExecutor, discovery off); the ideal is the bag duration / rate.',
+        '(keep_all, on its own EventsExecutor, drained and counted after the run; discovery '
+        'off); the ideal is the bag duration / rate.',
     ]
     return harness.result(NAME, quick, rows, details, notes=notes)
 
