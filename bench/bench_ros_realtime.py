@@ -31,9 +31,10 @@ QoS, as published), ``command/torque`` (reliable) and ``/diagnostics``.  After a
 * CPU of each node: utime + stime of /proc/<pid>/stat over the window / window, in % of
   one core (the monitor: this process's CPU time).
 
-A diagnostic run repeats 1 kHz for 10 s (quick: 3 s) with OPENBLAS_NUM_THREADS=1 in the
-node processes.  ROS runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on domains 92
-(500 Hz), 93 (1 kHz) and 98 (diagnostic).
+The floor: the same at 1 kHz with the three ping-pong processes of bench/ros_pingpong.py
+in real time (``--realtime-period``: timers, the loop's messages and real-time QoS, no
+computation), under the same monitor.  ROS runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+on domains 92 (500 Hz), 93 (1 kHz) and 98 (floor).
 """
 
 import math
@@ -52,7 +53,7 @@ import numpy as np
 
 NAME = 'ros_realtime'
 RATES = ((500, 0.002, 92), (1000, 0.001, 93))
-DOMAIN_DIAGNOSTIC = 98
+DOMAIN_FLOOR = 98
 WARMUP_S = 2.0
 TARGET_P99_S = 1e-3
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -192,9 +193,29 @@ _MISSED = {'exosystem_node': re.compile(r'exosystem: (\d+) ticks, (\d+) missed p
            'plant_node': re.compile(r'plant: (\d+) steps, (\d+) missed periods')}
 
 
+def _commands(kind: str, dt: float) -> dict:
+    """Return {name: argv} of the three processes: the loop's nodes or the rclpy floor."""
+    if kind == 'loop':
+        bindir = Path(sys.executable).parent
+        args = ['--ros-args', '--params-file', str(harness.SCENARIO), '-p',
+                'timing:=realtime', '-p', f'control_period:={dt:g}']
+        return {exe: [str(bindir / exe)] + args for exe in EXECUTABLES}
+    from lie_regulator_ros.config import load_scenario
+    diag_period = load_scenario(str(harness.SCENARIO)).values['regulator']['diagnostics_period']
+    script = str(harness.BENCH_DIR / 'ros_pingpong.py')
+    return {role: [sys.executable, script, '--role', role, '--realtime-period', f'{dt:g}',
+                   '--diag-every', str(max(1, int(round(diag_period / dt))))]
+            for role in ('exosystem', 'plant', 'regulator')}
+
+
 def run_rate(hz: int, dt: float, domain: int, window_s: float,
-             node_env: Optional[dict] = None) -> dict:
-    """Run the three nodes in real time at 1/dt; return latency, missed periods and CPU."""
+             node_env: Optional[dict] = None, kind: str = 'loop') -> dict:
+    """
+    Run the three nodes in real time at 1/dt; return latency, missed periods and CPU.
+
+    kind 'floor': the three ping-pong processes of bench/ros_pingpong.py in real time
+    (timers, the same messages and QoS, no computation) under the same monitor.
+    """
     import rclpy
     from rclpy.context import Context
     from rclpy.task import Future
@@ -203,9 +224,7 @@ def run_rate(hz: int, dt: float, domain: int, window_s: float,
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
     env.update(node_env or {})
-    bindir = Path(sys.executable).parent
-    args = ['--ros-args', '--params-file', str(harness.SCENARIO), '-p', 'timing:=realtime',
-            '-p', f'control_period:={dt:g}']
+    commands = _commands(kind, dt)
     context = Context()
     rclpy.init(context=context, domain_id=domain)
     monitor = make_monitor(context)
@@ -214,8 +233,8 @@ def run_rate(hz: int, dt: float, domain: int, window_s: float,
     procs: dict[str, subprocess.Popen] = {}
     outputs: dict[str, str] = {}
     try:
-        for exe in EXECUTABLES:
-            procs[exe] = subprocess.Popen([str(bindir / exe)] + args, env=env,
+        for exe, cmd in commands.items():
+            procs[exe] = subprocess.Popen(cmd, env=env,
                                           cwd=str(harness.REPO_DIR), stdin=subprocess.DEVNULL,
                                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                           text=True)
@@ -282,7 +301,8 @@ def run_rate(hz: int, dt: float, domain: int, window_s: float,
     last_diag = monitor.diag[-1][1] if monitor.diag else {}
     expected = window_s / dt
     return {
-        'hz': hz, 'dt': dt, 'node_env': node_env or {}, 'window_s': wall, 'startup_s': startup_s,
+        'kind': kind, 'hz': hz, 'dt': dt, 'node_env': node_env or {}, 'window_s': wall,
+        'startup_s': startup_s,
         'imu_samples': len(monitor.imu), 'commands': len(cmd), 'matched': len(matched),
         'expected_periods': expected,
         'latency': _stats(latency), 'latency_from_header_stamp': _stats(stamp_latency),
@@ -337,24 +357,25 @@ def _rows(res: dict, label: str, target: bool) -> list:
 
 
 def run(quick: bool) -> dict:
-    """Run the benchmark: 500 Hz and 1 kHz, 30 s windows (quick: 5 s); a BLAS diagnostic."""
+    """Run the benchmark: 500 Hz and 1 kHz, 30 s windows (quick: 5 s); the 1 kHz floor."""
     window = 5.0 if quick else 30.0
-    plan = [(hz, dt, domain, window, None) for hz, dt, domain in RATES]
-    # Diagnostic: the same 1 kHz loop with single-threaded OpenBLAS in the node processes.
-    plan.append((1000, 0.001, DOMAIN_DIAGNOSTIC, 3.0 if quick else 10.0,
-                 {'OPENBLAS_NUM_THREADS': '1'}))
+    plan = [(hz, dt, domain, window, 'loop') for hz, dt, domain in RATES]
+    # The floor: the ping-pong nodes in real time at 1 kHz, no computation (what rclpy and
+    # Fast DDS cost for the same messages between three processes on this machine).
+    plan.append((1000, 0.001, DOMAIN_FLOOR, window, 'floor'))
     results, rows = [], []
-    for hz, dt, domain, win, env in plan:
-        res = run_rate(hz, dt, domain, win, env)
+    for hz, dt, domain, win, kind in plan:
+        res = run_rate(hz, dt, domain, win, kind=kind)
         lat, m = res['latency'], res['missed']
-        _log(f"{hz} Hz{' ' + str(env) if env else ''}: latency p50 {lat['p50_us']:.0f} us, "
+        _log(f"{hz} Hz {kind}: latency p50 {lat['p50_us']:.0f} us, "
              f"p99 {lat['p99_us']:.0f} us, max {lat['max_us']:.0f} us; missed plant "
              f"{m['plant_from_imu_stamps']}, exosystem {m['exosystem_from_reference_stamps']}, "
              f"regulator {m['regulator_unused_imu_samples']}; CPU "
              + ', '.join(f'{k} {v:.0%}' for k, v in res['cpu_fraction_of_one_core'].items()))
         results.append(res)
-        label = ' (diagnostic: OPENBLAS_NUM_THREADS=1 in the nodes)' if env else ''
-        rows += _rows(res, label, target=hz == 1000 and not env)
+        label = (' (floor: the rclpy ping-pong in real time, no computation)'
+                 if kind == 'floor' else '')
+        rows += _rows(res, label, target=hz == 1000 and kind == 'loop')
     notes = [
         'ROS real-time: latency = received_timestamp of the command at a monitor node '
         '(this process) - source_timestamp of the Imu sample whose stamp the command '

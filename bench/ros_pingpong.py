@@ -272,6 +272,117 @@ class PingRegulator(Node):
         self._stamp = self.shape.stamp(self._k)
 
 
+# ---------------------------------------------------------------------------- real time
+def _sensor_qos() -> QoSProfile:
+    """Return the real-time measurement/reference QoS of the loop (sensor data)."""
+    from rclpy.qos import qos_profile_sensor_data
+    return qos_profile_sensor_data
+
+
+def _command_qos() -> QoSProfile:
+    """Return the real-time command QoS of the loop: reliable, keep_last 1."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+class RealtimePingSource(Node):
+    """
+    Real-time floor of the exosystem or the plant: a timer at `period` publishing its set.
+
+    role 'exosystem': reference/direction_<i>, velocity, acceleration, attitude; role
+    'plant': measurements/direction_<i>, imu, ground_truth/attitude, subscribed to the
+    reference directions and the command as the plant is.  Stamped with the node clock's
+    now; the same types and real-time QoS as the loop; no computation.
+    """
+
+    def __init__(self, role: str, shape: LoopShape, period: float, *,
+                 context: Context) -> None:
+        """Create the publishers, the subscriptions (plant) and the timer."""
+        super().__init__(role, context=context)
+        qos = _sensor_qos()
+        if role == 'exosystem':
+            topics = [f'reference/direction_{i}' for i in range(shape.nu)] + [
+                'reference/velocity', 'reference/acceleration']
+            self._pubs = [self.create_publisher(Vector3Stamped, t, qos) for t in topics]
+            self._msgs = [_vector_msg('world') for _ in topics]
+            self._pubs.append(self.create_publisher(QuaternionStamped, 'reference/attitude',
+                                                    qos))
+            self._msgs.append(_quaternion_msg('world'))
+        else:
+            self._pubs = [self.create_publisher(Vector3Stamped, f'measurements/direction_{i}',
+                                                qos) for i in range(shape.nu)]
+            self._msgs = [_vector_msg('base_link') for _ in range(shape.nu)]
+            imu = Imu()
+            imu.header.frame_id = 'base_link'
+            self._pubs.append(self.create_publisher(Imu, 'imu', qos))
+            self._msgs.append(imu)
+            self._pubs.append(self.create_publisher(QuaternionStamped, 'ground_truth/attitude',
+                                                    qos))
+            self._msgs.append(_quaternion_msg('world'))
+            for i in range(shape.nu):
+                self.create_subscription(Vector3Stamped, f'reference/direction_{i}',
+                                         lambda msg: None, qos)
+            self.create_subscription(WrenchStamped, 'command/torque', lambda msg: None,
+                                     _command_qos())
+        self.create_timer(period, self._on_timer)
+
+    def _on_timer(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        for pub, msg in zip(self._pubs, self._msgs):
+            msg.header.stamp = stamp
+            pub.publish(msg)
+
+
+class RealtimePingRegulator(PingRegulator):
+    """Real-time floor of the regulator: answer each complete set stamped like its Imu."""
+
+    def __init__(self, shape: LoopShape, *, context: Context) -> None:
+        """Create the publishers (as the lockstep floor) and sensor-QoS subscriptions."""
+        Node.__init__(self, 'regulator', context=context)
+        self.shape = shape
+        self._k = 0
+        self._need = shape.nu + 1
+        self._seen: dict = {}
+        qos = _sensor_qos()
+        for i in range(shape.nu):
+            self.create_subscription(Vector3Stamped, f'measurements/direction_{i}',
+                                     self._on_sample, qos)
+        self.create_subscription(Imu, 'imu', self._on_sample, qos)
+        self._pub_cmd = self.create_publisher(WrenchStamped, 'command/torque', _command_qos())
+        self._pub_delta = self.create_publisher(Float64MultiArray, 'regulator/internal_model',
+                                                lockstep_qos())
+        self._pub_metrics = self.create_publisher(Float64MultiArray, 'regulator/metrics',
+                                                  lockstep_qos())
+        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', lockstep_qos())
+        self._cmd = WrenchStamped()
+        self._cmd.header.frame_id = 'base_link'
+        self._delta = Float64MultiArray()
+        self._delta.data = [0.0] * shape.delta_size
+        self._metrics = Float64MultiArray()
+        self._metrics.data = [0.0, 0.0, 0.0]
+        self._diag = _diagnostics(self.get_name())
+
+    def _on_sample(self, msg: Any) -> None:
+        stamp = msg.header.stamp
+        key = (stamp.sec, stamp.nanosec)
+        got = self._seen.get(key, 0) + 1
+        if got < self._need:
+            if len(self._seen) > 16:
+                self._seen.clear()
+            self._seen[key] = got
+            return
+        self._seen.pop(key, None)
+        self._cmd.header.stamp = stamp
+        self._pub_cmd.publish(self._cmd)
+        self._pub_delta.publish(self._delta)
+        self._pub_metrics.publish(self._metrics)
+        if self._k % self.shape.diag_every == 0:
+            self._diag.header.stamp = stamp
+            self._pub_diag.publish(self._diag)
+        self._k += 1
+
+
 def build_pingpong(context: Context, shape: LoopShape = LoopShape(),
                    steps: int = 0) -> tuple[PingExosystem, PingPlant, PingRegulator]:
     """Return the three ping-pong nodes in `context` (not added to any executor)."""
@@ -406,6 +517,10 @@ def main(argv: Optional[list] = None) -> int:
     parser.add_argument('--start-delay', type=float, default=1.0,
                         help='plant: wall s all endpoints must stay matched before step 0')
     parser.add_argument('--executor', choices=EXECUTOR_KINDS, default='events')
+    parser.add_argument('--realtime-period', type=float, default=0.0, metavar='S',
+                        help='real-time floor: timers at this period (s) instead of lockstep')
+    parser.add_argument('--diag-every', type=int, default=LoopShape.diag_every, metavar='N',
+                        help='regulator: /diagnostics every N sample sets')
     args = parser.parse_args(argv)
     stop = threading.Event()
 
@@ -416,14 +531,19 @@ def main(argv: Optional[list] = None) -> int:
         signal.signal(sig, on_signal)
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    shape = LoopShape()
-    node = {'exosystem': lambda: PingExosystem(shape, context=context),
-            'plant': lambda: PingPlant(shape, context=context, steps=args.steps),
-            'regulator': lambda: PingRegulator(shape, context=context)}[args.role]()
+    shape = LoopShape(diag_every=max(1, args.diag_every))
+    period = args.realtime_period
+    if period > 0.0:
+        node = (RealtimePingRegulator(shape, context=context) if args.role == 'regulator'
+                else RealtimePingSource(args.role, shape, period, context=context))
+    else:
+        node = {'exosystem': lambda: PingExosystem(shape, context=context),
+                'plant': lambda: PingPlant(shape, context=context, steps=args.steps),
+                'regulator': lambda: PingRegulator(shape, context=context)}[args.role]()
     executor = make_executor(context, args.executor)
     executor.add_node(node)
     try:
-        if isinstance(node, PingPlant):
+        if isinstance(node, PingPlant) and period <= 0.0:
             matched_since = None
             while not stop.is_set():
                 executor.spin_once(timeout_sec=0.02)

@@ -33,7 +33,6 @@ from .common import matrix_to_quaternion
 from .common import RealtimeTicker
 from .common import run_node
 from .common import sensor_qos
-from .common import set_vector3
 from .common import stamp_to_ns
 from .common import stamped
 from .common import WORLD_FRAME

@@ -29,8 +29,9 @@ the step after the last one can be next (a plant that insists on another step,
 re-publishing it, resynchronises the regulator with a fresh state); a repeated step
 re-publishes the cached command.  Real-time:
 a step runs as soon as a complete sample set (every direction with the stamp of a new Imu
-sample) is in, dt from the Imu stamps; a timer at control_period steps on the freshest
-valid inputs when a set does not complete and holds when an input is stale.  Callbacks
+sample) is in, dt from the Imu stamps; a watchdog timer (every control_period, at most
+every input_timeout / 5 or 10 ms) steps on the freshest valid inputs when a set does not
+complete and holds when an input is stale.  Callbacks
 never raise: an error is counted, logged (throttled) and, in a step, turned into a safe
 hold.
 """
@@ -105,6 +106,9 @@ _VEL = VELOCITY_KEY
 _ACC = ACCELERATION_KEY
 
 
+#: Real time: watchdog ticks per input_timeout, and the longest watchdog period (s).
+WATCHDOG_RATE = 5
+WATCHDOG_MAX_S = 0.01
 #: Deadline checks per lockstep_deadline: a step is decided 1 to 1 + 1/DEADLINE_CHECKS
 #: deadlines after its first input when an input is missing.
 DEADLINE_CHECKS = 4
@@ -215,9 +219,15 @@ class RegulatorNode(LoopNode):
                 values['lockstep_deadline'] / DEADLINE_CHECKS, self._on_deadline_check,
                 clock=steady)
         else:
-            self.ticker = RealtimeTicker(self.steps.dt_ns)
+            # Steps run on the arrival of a complete sample set; the timer is the watchdog
+            # (stale inputs, sets that never complete): at most every control period, and
+            # no faster than WATCHDOG_RATE per input_timeout (each tick wakes the process).
+            period = max(self.steps.dt, min(limits.timeout / WATCHDOG_RATE, WATCHDOG_MAX_S))
+            self.watchdog_period = period
+            self.ticker = RealtimeTicker(int(round(period * 1e9)))
             self._tick = 0                  # timer period index (ticker.due's 'current')
-            self._timer = self.create_timer(self.steps.dt, self.on_timer)
+            self._steps_at_tick = 0
+            self._timer = self.create_timer(period, self.on_timer)
         limit = cfg.command_limit
         self.get_logger().info(
             f'regulator: mode {mode}, law {cfg.law}, internal model '
@@ -263,6 +273,13 @@ class RegulatorNode(LoopNode):
         self._diag_period_ns = int(values['diagnostics_period'] * 1e9)
         if 'diagnostics_period' in changes:
             self._diag_timer.timer_period_ns = int(values['diagnostics_period'] * 1e9)
+        if 'input_timeout' in changes and self.timing != LOCKSTEP:
+            period = max(self.steps.dt, min(limits.timeout / WATCHDOG_RATE, WATCHDOG_MAX_S))
+            self.watchdog_period = period
+            self._timer.timer_period_ns = int(round(period * 1e9))
+            self._timer.reset()
+            self.ticker = RealtimeTicker(int(round(period * 1e9)))
+            self._tick = 0
         if 'lockstep_deadline' in changes and self.timing == LOCKSTEP:
             self._deadline.timer_period_ns = int(values['lockstep_deadline'] / DEADLINE_CHECKS
                                                  * 1e9)
@@ -439,8 +456,11 @@ class RegulatorNode(LoopNode):
                 return                      # an input is stale: the timer holds
         else:
             selection = gate.select(now_ns)
+            stepped, self._steps_at_tick = (self.steps_done != self._steps_at_tick,
+                                            self.steps_done)
             if selection.ok and not new_imu:
-                self.skipped_ticks += 1     # no new Imu: the plant holds the command
+                if not stepped:
+                    self.skipped_ticks += 1     # a whole tick without a new Imu sample
                 return
             if selection.ok and now_ns - imu[0] < self.steps.dt_ns // 2:
                 return                      # just arrived: its set may still complete

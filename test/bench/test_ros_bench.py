@@ -56,3 +56,36 @@ def test_pingpong_sends_the_loops_messages_per_step():
         '/reference/acceleration', '/reference/attitude', '/measurements/direction_0',
         '/measurements/direction_1', '/imu', '/ground_truth/attitude', '/command/torque',
         '/regulator/internal_model', '/regulator/metrics'}
+
+
+def test_realtime_pingpong_has_the_loops_graph():
+    """The real-time floor (bench_ros_realtime) has the real-time loop's endpoints."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from lie_regulator_ros.nodes.exosystem_node import ExosystemNode
+    from lie_regulator_ros.nodes.plant_node import PlantNode
+    from lie_regulator_ros.nodes.regulator_node import RegulatorNode
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    pingpong = _bench_module('ros_pingpong')
+    harness = _bench_module('harness')
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=DOMAIN)
+    nodes = []
+    try:
+        args = ['--ros-args', '--params-file', str(harness.SCENARIO)]
+        over = [Parameter('timing', value='realtime'), Parameter('control_period', value=0.001)]
+        nodes = [cls(context=context, cli_args=list(args), parameter_overrides=list(over))
+                 for cls in (ExosystemNode, PlantNode, RegulatorNode)]
+        loop = pingpong.graph_signature(nodes)
+        for node in nodes:
+            node.destroy_node()
+        shape = pingpong.LoopShape()
+        nodes = [pingpong.RealtimePingSource('exosystem', shape, 0.001, context=context),
+                 pingpong.RealtimePingSource('plant', shape, 0.001, context=context),
+                 pingpong.RealtimePingRegulator(shape, context=context)]
+        floor = pingpong.graph_signature(nodes)
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert floor == loop

@@ -4,8 +4,9 @@ Real-time regulator: a step runs on the arrival of a complete sample set, not on
 The callbacks are called directly (no executor, no timer), with stamps of the node's own
 clock, so each case is deterministic: the step happens inside the callback that completes
 the set (Imu last or a direction last); a set that never completes is stepped by a tick
-half a period later on the earlier direction sample (counted as fallback); no new Imu is a
-skipped tick; a stale input is a safe hold from the timer only.
+half a period later on the earlier direction sample (counted as fallback); a tick with no
+new Imu since the last one is a skipped tick; a stale input is a safe hold from the timer
+only.  The watchdog ticks every control period, but at 1 kHz every 10 ms.
 """
 
 from geometry_msgs.msg import Vector3Stamped
@@ -61,7 +62,9 @@ def test_steps_when_the_imu_completes_the_set(regulator):
         regulator.on_imu(_imu(t))
         assert regulator.steps_done == k + 1 and regulator.run_state == 'ACTIVE'
         assert regulator._last_imu_ns == t and regulator.fallback_steps == 0
-    regulator.on_timer()            # nothing new since the last step: a skipped tick
+    regulator.on_timer()            # steps since the last tick: nothing to do
+    assert regulator.steps_done == 3 and regulator.skipped_ticks == 0
+    regulator.on_timer()            # a whole tick without a new Imu sample
     assert regulator.steps_done == 3 and regulator.skipped_ticks == 1
 
 
@@ -92,6 +95,21 @@ def test_timer_covers_a_set_that_never_completes(regulator):
     regulator._realtime_step(t1 + half, on_arrival=False)
     assert regulator.steps_done == 2 and regulator.fallback_steps == 1
     assert regulator.run_state == 'ACTIVE'
+
+
+def test_watchdog_period(ros_context):
+    periods = {}
+    for dt in (0.01, 0.001):
+        node = RegulatorNode(context=ros_context, cli_args=[
+            '--ros-args', '--params-file', str(BACKSTEPPING)], parameter_overrides=[
+            Parameter('timing', value='realtime'), Parameter('control_period', value=dt)])
+        periods[dt] = (node.watchdog_period, node._timer.timer_period_ns)
+        node.set_parameters([Parameter('input_timeout', value=0.02)])
+        periods[dt] += (node.watchdog_period,)
+        node.destroy_node()
+    # timeout 50 ms -> 10 ms; 1 kHz: 10 ms, then 4 ms for a 20 ms timeout
+    assert periods[0.01] == (0.01, 10_000_000, 0.01)
+    assert periods[0.001] == (0.01, 10_000_000, pytest.approx(0.004))
 
 
 def test_stale_inputs_hold_from_the_timer(regulator):
