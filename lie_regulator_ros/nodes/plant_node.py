@@ -230,7 +230,7 @@ class PlantNode(LoopNode):
         self._dirs[i] = [v.x, v.y, v.z]
         if len(self._dirs) == self.nu:
             self._measure_and_publish(self.steps.ns(self.k),
-                                      np.array([self._dirs[j] for j in range(self.nu)]))
+                                      [self._dirs[j] for j in range(self.nu)])
 
     def _on_command(self, msg) -> None:
         command = self._command_vector(msg)
@@ -253,7 +253,7 @@ class PlantNode(LoopNode):
             self.get_logger().info(f'plant: finished after {self.k} steps '
                                    f'({self.steps.time_of(self.k)} s)')
             return
-        self.state = self.plant.advance(self.state, self.command, self.steps.dt)
+        self.state = self.plant.advance(self.state, command, self.steps.dt)
         self.k += 1
         self.measured = False
         self._dirs = {}
@@ -265,12 +265,12 @@ class PlantNode(LoopNode):
         return [v.x, v.y, v.z]
 
     # ---------------------------------------------------------------------- measurement
-    def _measure_and_publish(self, stamp_ns: int, inertial: np.ndarray) -> None:
-        y, rate = self.plant.measure(self.state, inertial, self.rng)
+    def _measure_and_publish(self, stamp_ns: int, inertial: list) -> None:
+        y, rate = self.plant.measure_lists(self.state, inertial, self.rng)
         write_stamp(self._stamp, stamp_ns)
-        for msg, v in zip(self._msgs_meas, y.tolist()):
+        for msg, v in zip(self._msgs_meas, y):
             set_vector3(msg.vector, v)
-        set_vector3(self._msg_imu.angular_velocity, rate.tolist())
+        set_vector3(self._msg_imu.angular_velocity, rate)
         q = self._msg_truth.quaternion
         q.x, q.y, q.z, q.w = matrix_to_quaternion(self.state.X)
         self.measured = True
@@ -298,7 +298,7 @@ class PlantNode(LoopNode):
             return
         if len(self._latest_dirs) == self.nu:
             self._measure_and_publish(
-                now.nanoseconds, np.array([self._latest_dirs[j] for j in range(self.nu)]))
+                now.nanoseconds, [self._latest_dirs[j] for j in range(self.nu)])
 
     def destroy_node(self) -> None:
         """Log the run statistics, then destroy the node."""

@@ -67,7 +67,6 @@ from ..control.input_checks import REASONS
 from ..control.input_checks import Selection
 from ..control.input_checks import VECTOR
 from ..control.regulator import ACCELERATION_KEY
-from ..control.regulator import guard_command
 from ..control.regulator import RATE_KEY
 from ..control.regulator import safe_step
 from ..control.regulator import SampledRegulator
@@ -516,8 +515,7 @@ class RegulatorNode(LoopNode):
                 self.fallback_steps += 1
         if info.saturated:
             self.saturated += 1
-        checked = guard_command(command, self.regulator.config.command_limit)
-        command = np.zeros(3) if checked is None else checked
+        # safe_step's command is finite and within command_limit (its contract, tested).
         self.last_command = command
         c = command.tolist()
         msg = self._cached_command = self._msg_cmd

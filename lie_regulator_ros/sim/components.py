@@ -155,9 +155,11 @@ class SampledPlant:
         """
         if self._so3:
             R = state.X.ravel().tolist()
-            y = np.array([transpose_apply(R, d) for d in inertial_directions.tolist()])
+            dirs = (inertial_directions.tolist() if isinstance(inertial_directions, np.ndarray)
+                    else inertial_directions)
+            y = np.array([transpose_apply(R, d) for d in dirs])
         else:
-            y = np.linalg.solve(state.X, inertial_directions.T).T
+            y = np.linalg.solve(state.X, np.asarray(inertial_directions, dtype=float).T).T
         rate = state.rate
         cfg = self.config
         if rng is not None and cfg.direction_noise_std > 0.0:
@@ -166,11 +168,28 @@ class SampledPlant:
             rate = rate + cfg.rate_noise_std * rng.standard_normal(rate.shape)
         return y, rate
 
+    def measure_lists(self, state: PlantState, inertial_directions: list,
+                      rng: Optional[np.random.Generator] = None) -> tuple[list, list]:
+        """
+        Return :meth:`measure` as nested float lists (the plant node's per-sample path).
+
+        inertial_directions: nu lists of n floats.  Without noise on SO(3) no numpy call.
+        """
+        cfg = self.config
+        noisy = rng is not None and (cfg.direction_noise_std > 0.0 or cfg.rate_noise_std > 0.0)
+        if self._so3 and not noisy:
+            R = state.X.ravel().tolist()
+            return [transpose_apply(R, d) for d in inertial_directions], state.rate.tolist()
+        y, rate = self.measure(state, np.array(inertial_directions, dtype=float), rng)
+        return y.tolist(), rate.tolist()
+
     def advance(self, state: PlantState, command: np.ndarray, dt: float) -> PlantState:
         """Apply `command` (torque or body velocity, (k,)) held over dt (s)."""
-        if self._so3 and np.shape(command) == (3,) and state.X.shape == (3, 3):
+        v = (command.tolist() if isinstance(command, np.ndarray) else
+             list(command) if isinstance(command, (list, tuple)) else None)
+        if self._so3 and v is not None and len(v) == 3 and state.X.shape == (3, 3) and \
+                all(type(c) is float for c in v):
             # Float path; anything non-finite takes the checked numpy path (which raises).
-            v = np.asarray(command, dtype=float).tolist()
             stepper = self._stepper
             if stepper is not None:
                 rate = state.rate.tolist()
