@@ -448,12 +448,17 @@ def run(quick: bool) -> dict:
     """Run the benchmark; quick: shorter windows, one repetition."""
     warmup, window = (0.3, 1.0) if quick else (0.3, 1.5)
     reps = 1 if quick else 3
+    # The target executor gets more pairs: the machine is shared and pairs vary by ~1.5x.
+    reps_of = {ex: (1 if quick else 5) if ex == 'events' else reps
+               for ex in ros_pingpong.EXECUTOR_KINDS}
     kinds = ros_pingpong.EXECUTOR_KINDS
     runs: list[dict] = []
     phases: dict[str, float] = {}
     t0 = time.perf_counter()
-    for rep in range(reps):
+    for rep in range(max(reps_of.values())):
         for ex in kinds:
+            if rep >= reps_of[ex]:
+                continue
             for kind in (('loop', 'floor') if rep % 2 == 0 else ('floor', 'loop')):
                 res = measure(kind, ex, warmup, window, DOMAIN_INPROC)
                 _log(f"{kind:5s} {ex:6s}: {res['steps_per_s']:7.0f} steps/s, "
@@ -462,7 +467,7 @@ def run(quick: bool) -> dict:
                 runs.append(res)
     phases['in_process'] = time.perf_counter() - t0
     rows = []
-    details: dict[str, Any] = {'warmup_s': warmup, 'window_s': window, 'repetitions': reps,
+    details: dict[str, Any] = {'warmup_s': warmup, 'window_s': window, 'repetitions': reps_of,
                                'in_process_runs': runs, 'shape': loop_shape().__dict__}
     fractions = {}
     for ex in kinds:
@@ -581,9 +586,10 @@ def run(quick: bool) -> dict:
     details['phase_wall_s'] = phases
     notes = [
         'ROS lockstep: steps/s = steps of a wall-time window / its length (window '
-        f'{window:g} s after {warmup:g} s of warm-up, {reps} interleaved repetitions per '
-        'executor, medians). The machine is shared: a run\'s wall rate depends on the CPU '
-        'share it got (50-100 % here, varying within seconds), so the targets are judged '
+        f'{window:g} s after {warmup:g} s of warm-up, interleaved repetitions: '
+        f"{reps_of['events']} for the EventsExecutor, {reps} for the others; medians). "
+        'The machine is shared: a run\'s wall rate depends on the CPU share it got '
+        '(50-100 % here, varying within seconds), so the targets are judged '
         'on the rate per CPU-second of the process (1 / CPU time per step, all threads: '
         'what an idle core would do); ratio = median over the repetitions of loop / floor '
         '(recorder: with / without) of the back-to-back pair. The '
