@@ -3,8 +3,9 @@ Replay a recorded bag: republish the raw messages with their original timing and
 
 Messages are published serialised (``Publisher.publish(bytes)``, rclpy 7.1's raw publish; no
 deserialisation), in log-time order, at ``first_log_time + (wall - wall_start) * rate``.
-Before each message, and at ``clock_frequency`` Hz in between, a ``rosgraph_msgs/Clock`` with
-the current bag time (the log time) is published on ``/clock`` (best effort, keep last 1, as
+Before the messages that are due (one per :meth:`BagPlayer.step`), and at
+``clock_frequency`` Hz in between, a ``rosgraph_msgs/Clock`` with the current bag time (at
+least the log time of each message published after it) is published on ``/clock`` (best effort, keep last 1, as
 rosbag2's player with ``--clock``), so nodes with ``use_sim_time`` follow the bag. A recorded
 ``/clock`` topic is not republished while the player publishes its own. Publisher QoS comes
 from the recorded offered profiles (``Rosbag2QoS::adapt_offer_to_recorded_offers``).
@@ -83,7 +84,7 @@ class BagPlayer:
         if self.publish_clock:
             from rclpy.qos import QoSProfile, ReliabilityPolicy
             from rosgraph_msgs.msg import Clock
-            self._clock_msg = Clock
+            self._clock_msg = Clock()
             self._clock_pub = node.create_publisher(
                 Clock, CLOCK_TOPIC, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.published = 0
@@ -131,7 +132,7 @@ class BagPlayer:
     def _publish_clock(self, stamp_ns: int) -> None:
         if self._clock_pub is None or stamp_ns < self._last_clock_ns:
             return
-        msg = self._clock_msg()
+        msg = self._clock_msg          # reused: publish serialises at once
         msg.clock.sec, msg.clock.nanosec = divmod(int(stamp_ns), 1_000_000_000)
         self._clock_pub.publish(msg)
         self._last_clock_ns = stamp_ns
@@ -161,21 +162,26 @@ class BagPlayer:
             return 0
         if self._start_wall is None:
             self._restart()
-        count = 0
         now_bag = self.bag_time()
+        due = []
         while self._next is not None and self._next.log_time <= now_bag:
-            message = self._next
-            self._publish_clock(message.log_time)
-            self.publishers[message.topic].publish(message.data)
-            self.published += 1
-            self.published_per_topic[message.topic] += 1
-            count += 1
+            due.append(self._next)
             self._next = next(self._iter, None)
-            if self._next is None and self.loop:
-                self.loops += 1
-                self._restart()
-                self._last_clock_ns = -1  # the clock jumps back on a loop, as in rosbag2
-                return count
+        if due:
+            # One /clock for the messages due now, at the latest of their log times (a clock
+            # before each message would double the publications at high rates).
+            self._publish_clock(due[-1].log_time)
+        publishers, per_topic = self.publishers, self.published_per_topic
+        for message in due:
+            publishers[message.topic].publish(message.data)
+            per_topic[message.topic] += 1
+        count = len(due)
+        self.published += count
+        if due and self._next is None and self.loop:
+            self.loops += 1
+            self._restart()
+            self._last_clock_ns = -1  # the clock jumps back on a loop, as in rosbag2
+            return count
         if (self._clock_period is not None and self._next is not None
                 and self._wall() - self._last_clock_wall >= self._clock_period):
             self._publish_clock(min(self.bag_time(), self._next.log_time))
