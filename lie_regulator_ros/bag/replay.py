@@ -5,8 +5,8 @@ Messages are published serialised (``Publisher.publish(bytes)``, rclpy 7.1's raw
 deserialisation), in log-time order, at ``first_log_time + (wall - wall_start) * rate``.
 Before the messages that are due (one per :meth:`BagPlayer.step`), and at
 ``clock_frequency`` Hz in between, a ``rosgraph_msgs/Clock`` with the current bag time (at
-least the log time of each message published after it) is published on ``/clock`` (best effort, keep last 1, as
-rosbag2's player with ``--clock``), so nodes with ``use_sim_time`` follow the bag. A recorded
+least the log time of each message published after it) is published on ``/clock`` (best
+effort, keep last 1, as rosbag2's player with ``--clock``), so nodes with ``use_sim_time`` follow the bag. A recorded
 ``/clock`` topic is not republished while the player publishes its own. Publisher QoS comes
 from the recorded offered profiles (``Rosbag2QoS::adapt_offer_to_recorded_offers``).
 
