@@ -8,7 +8,8 @@ Before the messages that are due (one per :meth:`BagPlayer.step`), and at
 least the log time of each message published after it) is published on ``/clock`` (best
 effort, keep last 1, as rosbag2's player with ``--clock``), so nodes with ``use_sim_time``
 follow the bag. A recorded ``/clock`` topic is not republished while the player publishes
-its own. Publisher QoS comes from the recorded offered profiles (``Rosbag2QoS::adapt_offer_to_recorded_offers``).
+its own. Publisher QoS comes from the recorded offered profiles
+(``Rosbag2QoS::adapt_offer_to_recorded_offers``).
 
 :class:`BagPlayer` works on a node the caller owns (one executor, in process): drive it with
 :meth:`BagPlayer.step` (e.g. from a timer, :meth:`BagPlayer.start_timer`) or run it with
