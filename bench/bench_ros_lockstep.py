@@ -451,6 +451,8 @@ def run(quick: bool) -> dict:
     # The target executor gets more pairs: the machine is shared and pairs vary by ~1.5x.
     reps_of = {ex: (1 if quick else 5) if ex == 'events' else reps
                for ex in ros_pingpong.EXECUTOR_KINDS}
+    window_of = {ex: (window if quick else 3.0) if ex == 'events' else window
+                 for ex in ros_pingpong.EXECUTOR_KINDS}
     kinds = ros_pingpong.EXECUTOR_KINDS
     runs: list[dict] = []
     phases: dict[str, float] = {}
@@ -460,14 +462,14 @@ def run(quick: bool) -> dict:
             if rep >= reps_of[ex]:
                 continue
             for kind in (('loop', 'floor') if rep % 2 == 0 else ('floor', 'loop')):
-                res = measure(kind, ex, warmup, window, DOMAIN_INPROC)
+                res = measure(kind, ex, warmup, window_of[ex], DOMAIN_INPROC)
                 _log(f"{kind:5s} {ex:6s}: {res['steps_per_s']:7.0f} steps/s, "
                      f"{res['cpu_us_per_step']:6.0f} us CPU/step")
                 res['rep'] = rep
                 runs.append(res)
     phases['in_process'] = time.perf_counter() - t0
     rows = []
-    details: dict[str, Any] = {'warmup_s': warmup, 'window_s': window, 'repetitions': reps_of,
+    details: dict[str, Any] = {'warmup_s': warmup, 'window_s': window_of, 'repetitions': reps_of,
                                'in_process_runs': runs, 'shape': loop_shape().__dict__}
     fractions = {}
     for ex in kinds:
@@ -586,7 +588,8 @@ def run(quick: bool) -> dict:
     details['phase_wall_s'] = phases
     notes = [
         'ROS lockstep: steps/s = steps of a wall-time window / its length (window '
-        f'{window:g} s after {warmup:g} s of warm-up, interleaved repetitions: '
+        f"{window_of['events']:g} s for the EventsExecutor, {window:g} s for the others, "
+        f'after {warmup:g} s of warm-up; interleaved repetitions: '
         f"{reps_of['events']} for the EventsExecutor, {reps} for the others; medians). "
         'The machine is shared: a run\'s wall rate depends on the CPU share it got '
         '(50-100 % here, varying within seconds), so the targets are judged '

@@ -23,8 +23,10 @@ from lie_regulator_ros.bag.metadata import MAX_TIME_NS
 from lie_regulator_ros.bag.metadata import METADATA_FILENAME
 from lie_regulator_ros.bag.metadata import read_metadata_file
 from lie_regulator_ros.bag.metadata import TopicInfo
+from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
+from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
 from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 
@@ -160,10 +162,56 @@ def read_contents(path: PathLike) -> McapContents:
     return scan_mcap(path)[0]
 
 
+def _iter_chunks_in_time_order(stream: io.BufferedReader, summary: Summary,
+                               wanted: Optional[set]) -> Iterator[BagMessage]:
+    """
+    Yield the messages of a chunked MCAP in log-time order (ties: file order).
+
+    Chunks whose time ranges overlap are read together and sorted as one group, the others
+    one by one: the order of mcap's log-time-ordered reader, with one C-level sort per group
+    instead of a Python heap comparison per message (~20 us each: a replay at twice the rate
+    of a lockstep bag publishes ~25k messages/s).  Memory: one group of chunks.
+    """
+    channels = summary.channels
+    ids = None if wanted is None else {c.id for c in channels.values() if c.topic in wanted}
+    indexes = [ci for ci in summary.chunk_indexes
+               if ids is None or ids & set(ci.message_index_offsets)]
+    indexes.sort(key=lambda ci: (ci.message_start_time, ci.chunk_start_offset))
+
+    def read_group(group: list) -> Iterator[BagMessage]:
+        found = []
+        for ci in group:
+            stream.seek(ci.chunk_start_offset + 1 + 8)
+            chunk = Chunk.read(ReadDataStream(stream))
+            for index, record in enumerate(breakup_chunk(chunk, validate_crc=True)):
+                if isinstance(record, Message) and (ids is None or record.channel_id in ids):
+                    found.append((record.log_time, ci.chunk_start_offset, index, record))
+        found.sort(key=lambda item: item[:3])
+        for _t, _offset, _index, record in found:
+            channel = channels[record.channel_id]
+            schema = summary.schemas.get(channel.schema_id)
+            yield BagMessage(channel.topic, schema.name if schema else '', record.data,
+                             record.log_time, record.publish_time)
+
+    group: list = []
+    group_end = -1
+    for ci in indexes:
+        if group and ci.message_start_time > group_end:
+            yield from read_group(group)
+            group = []
+        group.append(ci)
+        group_end = max(group_end, ci.message_end_time)
+    if group:
+        yield from read_group(group)
+
+
 def _iter_file(path: Path, topics: Optional[Iterable[str]]) -> Iterator[BagMessage]:
     wanted = set(topics) if topics is not None else None
     with open(path, 'rb') as stream:
         summary = _summary(stream)
+        if summary is not None and summary.chunk_indexes:
+            yield from _iter_chunks_in_time_order(stream, summary, wanted)
+            return
         if summary is not None:
             stream.seek(0)
             reader = SeekingReader(stream)
