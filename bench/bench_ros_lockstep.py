@@ -600,8 +600,8 @@ def run(quick: bool) -> dict:
         '(/clock, reference/direction_0..1, velocity, acceleration, attitude, '
         'measurements/direction_0..1, imu, ground_truth/attitude, command/torque, '
         'regulator/internal_model, regulator/metrics; /diagnostics every 100 steps) with '
-        'the same types, QoS and subscriptions (including the TimeSource /clock '
-        'subscriptions of use_sim_time) between three nodes that compute nothing '
+        'the same types, QoS and subscriptions (the loop sets no use_sim_time, so neither '
+        'holds a TimeSource /clock subscription) between three nodes that compute nothing '
         '(test/bench/test_ros_bench.py checks this).',
         'ROS lockstep: the loop is the three nodes without the demo\'s LoopMonitor; the '
         'recorder pair runs in a child process where the Fast DDS reader limits are raised '

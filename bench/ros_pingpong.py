@@ -17,10 +17,9 @@ computation; the messages are built once and only their stamps change):
    ``diag_every`` steps (``diagnostics_period / control_period``) ``/diagnostics``;
 5. plant, on the command of t_k: ``/clock`` t_{k+1}.
 
-That is 2 nu + 9 publications per step (13 here, plus /diagnostics every 100 steps).  As in
-the real loop, the exosystem and the regulator also hold the best-effort depth-1
-``/clock`` subscription that rclpy's TimeSource creates for ``use_sim_time`` (here with an
-empty callback).  ``test/bench/test_ros_bench.py`` checks the publications per step
+That is 2 nu + 9 publications per step (13 here, plus /diagnostics every 100 steps).  The
+loop's nodes do not use ``use_sim_time`` in lockstep (no rclpy TimeSource subscription),
+and neither do these.  ``test/bench/test_ros_bench.py`` checks the publications per step
 (topic, type, QoS, count) and the subscriptions against the real loop.
 
 In-process use: :func:`build_pingpong` and :class:`StepProbe` (bench/bench_ros_lockstep.py);
@@ -72,11 +71,6 @@ def lockstep_qos() -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
-
-
-def time_source_qos() -> QoSProfile:
-    """Return the QoS of rclpy's TimeSource /clock subscription: best effort, depth 1."""
-    return QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 @dataclass(frozen=True)
@@ -149,7 +143,6 @@ class PingExosystem(Node):
         self._msgs = [_vector_msg('world') for _ in range(shape.nu + 2)]
         self._msgs.append(_quaternion_msg('world'))
         self.create_subscription(Clock, '/clock', self._on_clock, qos)
-        self.create_subscription(Clock, '/clock', lambda msg: None, time_source_qos())
 
     def _on_clock(self, msg: Clock) -> None:
         stamp = msg.clock
@@ -236,7 +229,6 @@ class PingRegulator(Node):
             self.create_subscription(Vector3Stamped, f'measurements/direction_{i}',
                                      self._on_input, qos)
         self.create_subscription(Imu, 'imu', self._on_input, qos)
-        self.create_subscription(Clock, '/clock', lambda msg: None, time_source_qos())
         self._pub_cmd = self.create_publisher(WrenchStamped, 'command/torque', qos)
         self._pub_delta = self.create_publisher(Float64MultiArray, 'regulator/internal_model',
                                                 qos)

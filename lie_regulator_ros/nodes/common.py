@@ -463,11 +463,13 @@ class LoopNode(Node):
     Subclasses set SECTION (their params-file section, also their default node name) and
     implement :meth:`setup` (all publishers, subscriptions and timers).  A bad parameter
     raises NodeConfigError from the constructor, after destroying the half-built node.
-    In lockstep, nodes with SIM_TIME set use_sim_time (the plant owns /clock).
+    Lockstep nodes take their time from the message stamps (the plant owns /clock) and do
+    not read the ROS clock, so use_sim_time is left as given (default false): rclpy's
+    TimeSource would add a /clock subscription and callback per node, measured at ~50 us
+    of CPU per step for the exosystem and regulator together (docs/nodes.md).
     """
 
     SECTION = ''
-    SIM_TIME = True
 
     def __init__(self, node_name: Optional[str] = None, *, context: Optional[Context] = None,
                  namespace: Optional[str] = None, cli_args: Optional[list[str]] = None,
@@ -484,8 +486,6 @@ class LoopNode(Node):
                     f"'{group}' (SE2, SE3, SL3 run in the simulator: lie-regulator simulate)")
             self.timing = self.values['timing']
             self.steps = StepClock(self.values['start_time'], self.values['control_period'])
-            if self.timing == LOCKSTEP:
-                self.set_parameters([Parameter('use_sim_time', value=self.SIM_TIME)])
             self.setup()
         except NodeConfigError:
             super().destroy_node()

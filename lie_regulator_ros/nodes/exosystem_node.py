@@ -43,7 +43,6 @@ class ExosystemNode(LoopNode):
     """The exosystem node (see the module docstring for topics and timing)."""
 
     SECTION = 'exosystem'
-    SIM_TIME = True
 
     def setup(self) -> None:
         """Build the reference generator from the parameters and wire the topics."""

@@ -70,7 +70,6 @@ class PlantNode(LoopNode):
     """
 
     SECTION = 'plant'
-    SIM_TIME = False
 
     def __init__(self, node_name: Optional[str] = None, *, autostart: bool = True,
                  **kwargs) -> None:

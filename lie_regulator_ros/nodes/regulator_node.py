@@ -117,7 +117,6 @@ class RegulatorNode(LoopNode):
     """The regulator node (see the module docstring for topics and timing)."""
 
     SECTION = 'regulator'
-    SIM_TIME = True
 
     def setup(self) -> None:
         """Build the regulator from the parameters, check the assumptions, wire the topics."""
@@ -561,7 +560,9 @@ class RegulatorNode(LoopNode):
             now, period = time.monotonic(), self._diag_period_ns / 1e9
             if now - self._last_step_wall >= period and \
                     now - self._last_diag_wall >= 0.9 * period:
-                self.publish_diagnostics(self.get_clock().now().to_msg())
+                # Lockstep: stamped on the step grid (the loop's time), not the wall clock.
+                self.publish_diagnostics(ns_to_stamp(self.steps.ns(max(self.k, 0)))
+                                         if self.timing == LOCKSTEP else None)
         except Exception as err:  # noqa: B902 - a callback must never raise
             self._callback_error('diagnostics', err)
 

@@ -46,10 +46,10 @@ def test_regulator_subscribes_to_measurements_only(ros_context, executor):
                 node.get_name(), '/')}
 
         deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and (len(topics(reg)) < 4 or len(topics(ff)) < 6):
+        while time.monotonic() < deadline and (len(topics(reg)) < 3 or len(topics(ff)) < 5):
             executor.spin_once(timeout_sec=0.05)
         assert topics(reg) == {'/measurements/direction_0', '/measurements/direction_1',
-                               '/imu', '/clock'}, topics(reg)
+                               '/imu'}, topics(reg)
         assert not any(t.startswith('/reference') for t in topics(reg))
         assert {'/reference/velocity', '/reference/acceleration'} <= topics(ff)
         published = {name for name, _ in reg.get_publisher_names_and_types_by_node(

@@ -86,7 +86,8 @@ def test_every_table_parameter_is_declared_with_a_descriptor(ros_context):
         mode = node.describe_parameter('mode')
         assert mode.read_only and 'backstepping, kinematic, general' in mode.description
         assert list(node.get_parameter('inertia').value) == [2.0, 1.5, 1.0]
-        assert node.get_parameter('use_sim_time').value is True      # lockstep: /clock
+        # Lockstep nodes take time from the stamps; use_sim_time is not forced (cost).
+        assert node.get_parameter('use_sim_time').value is False
     finally:
         node.destroy_node()
 
