@@ -27,13 +27,12 @@ Lockstep: the regulator decides step k when every input stamped t_k is in (valid
 ``lockstep_deadline`` s (wall, checked every quarter of it) after the first of them; only
 the step after the last one can be next (a plant that insists on another step,
 re-publishing it, resynchronises the regulator with a fresh state); a repeated step
-re-publishes the cached command.  Real-time:
-a step runs as soon as a complete sample set (every direction with the stamp of a new Imu
-sample) is in, dt from the Imu stamps; a watchdog timer (every control_period, at most
-every input_timeout / 5 or 10 ms) steps on the freshest valid inputs when a set does not
-complete and holds when an input is stale.  Callbacks
-never raise: an error is counted, logged (throttled) and, in a step, turned into a safe
-hold.
+re-publishes the cached command.  Real-time: a step runs as soon as a complete sample set
+(every direction with the stamp of a new Imu sample) is in, dt from the Imu stamps; a
+watchdog timer (every control_period, at most every input_timeout / 5 or 10 ms) steps on
+the freshest valid inputs when a set does not complete and holds when an input is stale.
+Callbacks never raise: an error is counted, logged (throttled) and, in a step, turned into
+a safe hold.
 """
 
 import array
@@ -220,12 +219,8 @@ class RegulatorNode(LoopNode):
             # Steps run on the arrival of a complete sample set; the timer is the watchdog
             # (stale inputs, sets that never complete): at most every control period, and
             # no faster than WATCHDOG_RATE per input_timeout (each tick wakes the process).
-            period = max(self.steps.dt, min(limits.timeout / WATCHDOG_RATE, WATCHDOG_MAX_S))
-            self.watchdog_period = period
-            self.ticker = RealtimeTicker(int(round(period * 1e9)))
-            self._tick = 0                  # timer period index (ticker.due's 'current')
             self._steps_at_tick = 0
-            self._timer = self.create_timer(period, self.on_timer)
+            self._timer = self.create_timer(self._set_watchdog(limits.timeout), self.on_timer)
         limit = cfg.command_limit
         self.get_logger().info(
             f'regulator: mode {mode}, law {cfg.law}, internal model '
@@ -253,6 +248,14 @@ class RegulatorNode(LoopNode):
         self._next_diag_ns: Optional[int] = None     # ROS time of the next diagnostics
         self._pending_since: Optional[float] = None    # monotonic time of its first input
 
+    def _set_watchdog(self, timeout: float) -> float:
+        """Set the real-time watchdog period for `timeout` (and its tick counter); return it."""
+        period = max(self.steps.dt, min(timeout / WATCHDOG_RATE, WATCHDOG_MAX_S))
+        self.watchdog_period = period
+        self.ticker = RealtimeTicker(int(round(period * 1e9)))
+        self._tick = 0                      # timer period index (ticker.due's 'current')
+        return period
+
     @property
     def rejected(self) -> int:
         """Return the number of rejected inputs plus callback errors."""
@@ -272,12 +275,8 @@ class RegulatorNode(LoopNode):
         if 'diagnostics_period' in changes:
             self._diag_timer.timer_period_ns = int(values['diagnostics_period'] * 1e9)
         if 'input_timeout' in changes and self.timing != LOCKSTEP:
-            period = max(self.steps.dt, min(limits.timeout / WATCHDOG_RATE, WATCHDOG_MAX_S))
-            self.watchdog_period = period
-            self._timer.timer_period_ns = int(round(period * 1e9))
+            self._timer.timer_period_ns = int(round(self._set_watchdog(limits.timeout) * 1e9))
             self._timer.reset()
-            self.ticker = RealtimeTicker(int(round(period * 1e9)))
-            self._tick = 0
         if 'lockstep_deadline' in changes and self.timing == LOCKSTEP:
             self._deadline.timer_period_ns = int(values['lockstep_deadline'] / DEADLINE_CHECKS
                                                  * 1e9)

@@ -154,10 +154,9 @@ class SampledPlant:
         has any) is drawn from `rng`.
         """
         if self._so3:
-            R = state.X.ravel().tolist()
             dirs = (inertial_directions.tolist() if isinstance(inertial_directions, np.ndarray)
                     else inertial_directions)
-            y = np.array([transpose_apply(R, d) for d in dirs])
+            y = np.array(self._body_directions(state, dirs))
         else:
             y = np.linalg.solve(state.X, np.asarray(inertial_directions, dtype=float).T).T
         rate = state.rate
@@ -167,6 +166,12 @@ class SampledPlant:
         if rng is not None and cfg.rate_noise_std > 0.0:
             rate = rate + cfg.rate_noise_std * rng.standard_normal(rate.shape)
         return y, rate
+
+    @staticmethod
+    def _body_directions(state: PlantState, inertial: list) -> list:
+        """Return R^T d for each inertial direction d (SO(3), float lists)."""
+        R = state.X.ravel().tolist()
+        return [transpose_apply(R, d) for d in inertial]
 
     def measure_lists(self, state: PlantState, inertial_directions: list,
                       rng: Optional[np.random.Generator] = None) -> tuple[list, list]:
@@ -178,8 +183,7 @@ class SampledPlant:
         cfg = self.config
         noisy = rng is not None and (cfg.direction_noise_std > 0.0 or cfg.rate_noise_std > 0.0)
         if self._so3 and not noisy:
-            R = state.X.ravel().tolist()
-            return [transpose_apply(R, d) for d in inertial_directions], state.rate.tolist()
+            return self._body_directions(state, inertial_directions), state.rate.tolist()
         y, rate = self.measure(state, np.array(inertial_directions, dtype=float), rng)
         return y.tolist(), rate.tolist()
 
@@ -193,14 +197,14 @@ class SampledPlant:
             stepper = self._stepper
             if stepper is not None:
                 rate = state.rate.tolist()
-                native = scalar_so3.NATIVE
-                if math.isfinite(sum(v) + sum(rate) + dt) and dt > 0.0 and native is not None:
-                    R, om = np.empty((3, 3)), np.empty(3)
-                    native.rigid_body_step(np.ascontiguousarray(state.X, dtype=float), rate,
-                                           v, dt, self._J, self._J_inv,
-                                           self.config.substeps, R, om)
-                    return PlantState(state.t + dt, R, om)
                 if math.isfinite(sum(v) + sum(rate) + dt) and dt > 0.0:
+                    native = scalar_so3.NATIVE
+                    if native is not None:
+                        R, om = np.empty((3, 3)), np.empty(3)
+                        native.rigid_body_step(np.ascontiguousarray(state.X, dtype=float),
+                                               rate, v, dt, self._J, self._J_inv,
+                                               self.config.substeps, R, om)
+                        return PlantState(state.t + dt, R, om)
                     R, rate = stepper.step(state.X.ravel().tolist(), rate, v, dt)
                     return PlantState(state.t + dt, np.array(R).reshape(3, 3),
                                       np.array(rate))
