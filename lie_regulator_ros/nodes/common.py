@@ -195,10 +195,6 @@ class StepClock:
         """Return the ROS time of step k as a builtin_interfaces/Time."""
         return ns_to_stamp(self.ns(k))
 
-    def write(self, k: int, stamp: TimeMsg) -> None:
-        """Set a builtin_interfaces/Time in place to the time of step k (messages are reused)."""
-        stamp.sec, stamp.nanosec = divmod(self.t0_ns + k * self.dt_ns, _NS)
-
     def step_of(self, stamp: TimeMsg) -> Optional[int]:
         """Return the step index of a stamp, or None if it is not on the step grid."""
         offset = stamp.sec * _NS + stamp.nanosec - self.t0_ns

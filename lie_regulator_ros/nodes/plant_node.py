@@ -184,7 +184,7 @@ class PlantNode(LoopNode):
 
     def _publish_clock(self) -> None:
         msg = self._msg_clock
-        self.steps.write(self.k, msg.clock)
+        write_stamp(msg.clock, self.steps.ns(self.k))
         self._pub_clock.publish(msg)
 
     def _on_watchdog(self) -> None:
