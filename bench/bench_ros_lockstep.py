@@ -185,7 +185,7 @@ class NullRecorder:
         """Return the rclpy node (a plain Node with the subscriptions)."""
         from rclpy.node import Node
         from lie_regulator_ros.bag import qos as qos_mod
-        from lie_regulator_ros.nodes.recorder_node import _MessageInfoCallback
+        from lie_regulator_ros.nodes.common import MessageInfoCallback
         node = Node('null_recorder', context=context)
         topics = {}
         for n in nodes:
@@ -196,7 +196,7 @@ class NullRecorder:
         for name, msg_type in sorted(topics.items()):
             offers = qos_mod.profiles_from_endpoints(node.get_publishers_info_by_topic(name))
             request = qos_mod.adapt_request_to_offers(offers, depth=None)
-            node.create_subscription(msg_type, name, _MessageInfoCallback(lambda d, i: None),
+            node.create_subscription(msg_type, name, MessageInfoCallback(lambda d, i: None),
                                      qos_mod.profile_to_rclpy(request), raw=True)
             node.subscribed_topics.append(name)
         node.close = lambda: None

@@ -73,20 +73,6 @@ def proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK
 
 
-class _InfoCallback:
-    """(msg, info) callback that also takes one (msg, info) tuple (rclpy 7.1 EventsExecutor)."""
-
-    def __init__(self, callback: Any) -> None:
-        import inspect
-        self.callback = callback
-        self.__signature__ = inspect.signature(lambda msg, info: None)
-
-    def __call__(self, *args: Any) -> None:
-        if len(args) == 1:
-            args = tuple(args[0])
-        self.callback(*args)
-
-
 def _cdr_stamp_ns(data: bytes) -> int:
     """Return the header stamp (ns) of a serialised stamped message (CDR, 4-byte header)."""
     sec, nanosec = struct.unpack_from('<iI', data, 4)
@@ -109,6 +95,8 @@ def make_monitor(context: Any) -> Any:
     from rclpy.qos import ReliabilityPolicy
     from sensor_msgs.msg import Imu
 
+    from lie_regulator_ros.nodes.common import MessageInfoCallback
+
     class Monitor(Node):
         def __init__(self) -> None:
             super().__init__('bench_rt_monitor', context=context,
@@ -120,13 +108,13 @@ def make_monitor(context: Any) -> Any:
             self.cmd: list = []          # (stamp, source, received)
             self.diag: list = []         # (received wall s, {key: value} of the loop status)
             reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-            self.create_subscription(Imu, 'imu', _InfoCallback(self._on_imu),
+            self.create_subscription(Imu, 'imu', MessageInfoCallback(self._on_imu),
                                      qos_profile_sensor_data, raw=True)
             self.create_subscription(QuaternionStamped, 'reference/attitude',
-                                     _InfoCallback(self._on_ref), qos_profile_sensor_data,
+                                     MessageInfoCallback(self._on_ref), qos_profile_sensor_data,
                                      raw=True)
             self.create_subscription(WrenchStamped, 'command/torque',
-                                     _InfoCallback(self._on_cmd), reliable, raw=True)
+                                     MessageInfoCallback(self._on_cmd), reliable, raw=True)
             self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, reliable)
 
         def _on_imu(self, data: bytes, info: Any) -> None:

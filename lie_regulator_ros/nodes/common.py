@@ -13,6 +13,7 @@ Plumbing shared by the loop nodes (exosystem, plant, regulator).
 
 import argparse
 import array
+import inspect
 import math
 import signal
 import sys
@@ -316,6 +317,27 @@ def stamped(msg_type: Any, frame_id: str, stamp: TimeMsg) -> Any:
     msg.header.frame_id = frame_id
     msg.header.stamp = stamp
     return msg
+
+
+class MessageInfoCallback:
+    """
+    A ``(msg, info)`` subscription callback that also accepts one ``(msg, info)`` tuple.
+
+    rclpy picks the with-message-info call form from the callback's two-parameter signature;
+    the SingleThreadedExecutor then calls ``callback(msg, info)`` while rclpy 7.1's
+    EventsExecutor calls ``callback((msg, info))``. Both work with this wrapper.
+    """
+
+    def __init__(self, callback: Callable[[Any, Any], None]) -> None:
+        """Wrap `callback(msg, info)`."""
+        self.callback = callback
+        self.__signature__ = inspect.signature(lambda msg, info: None)
+
+    def __call__(self, *args: Any) -> None:
+        """Call the wrapped callback with (msg, info)."""
+        if len(args) == 1:
+            args = tuple(args[0])
+        self.callback(*args)
 
 
 # ------------------------------------------------------------------------------- throttling

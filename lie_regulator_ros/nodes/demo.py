@@ -19,7 +19,6 @@ and close the bag properly (exit code 130 or 143).
 
 import argparse
 import datetime
-import inspect
 import os
 from pathlib import Path
 import signal
@@ -46,6 +45,7 @@ from .common import direction_topic
 from .common import EXECUTORS
 from .common import lockstep_qos
 from .common import make_executor
+from .common import MessageInfoCallback
 from .common import NodeConfigError
 from .common import quaternion_to_matrix
 from .common import StepClock
@@ -460,35 +460,14 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
         rclpy.try_shutdown(context=context)
 
 
-class _InfoTupleAdapter:
-    """
-    Subscription callback taking (msg, info) that also accepts one (msg, info) tuple.
-
-    rclpy 7.1's EventsExecutor calls a with-message-info callback with the (msg, info)
-    tuple as a single argument (the SingleThreadedExecutor unpacks it); this adapter keeps
-    the two-parameter signature (so rclpy still passes the info) and unpacks either form.
-    """
-
-    def __init__(self, callback: Callable[[Any, Any], None]) -> None:
-        """Wrap `callback(msg, info)`."""
-        self.callback = callback
-        self.__signature__ = inspect.signature(lambda msg, info: None)
-
-    def __call__(self, *args: Any) -> None:
-        """Call the wrapped callback with (msg, info)."""
-        if len(args) == 1:
-            args = tuple(args[0])
-        self.callback(*args)
-
-
 def message_info_compat(node: Node) -> None:
     """Make `node`'s with-message-info subscriptions (now and later) work on any executor."""
     from rclpy.subscription import Subscription
 
     def wrap(sub: Subscription) -> Subscription:
         if sub._callback_type is Subscription.CallbackType.WithMessageInfo \
-                and not isinstance(sub.callback, _InfoTupleAdapter):
-            sub.callback = _InfoTupleAdapter(sub.callback)
+                and not isinstance(sub.callback, MessageInfoCallback):
+            sub.callback = MessageInfoCallback(sub.callback)
         return sub
 
     for sub in node.subscriptions:

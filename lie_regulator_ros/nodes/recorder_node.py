@@ -35,7 +35,6 @@ readable and ``lie-regulator bag-recover BAG`` rebuilds the summary and ``metada
 
 import argparse
 import datetime
-import inspect
 import os
 import re
 import signal
@@ -44,7 +43,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List, MutableMapping, Optional, Sequence
+from typing import Any, Dict, List, MutableMapping, Optional, Sequence
 
 from lie_regulator_ros.bag import qos as qos_mod
 from lie_regulator_ros.bag.metadata import BagMetadata
@@ -55,6 +54,7 @@ from lie_regulator_ros.bag.writer import BagWriter
 from lie_regulator_ros.bag.writer import COMPRESSIONS
 from lie_regulator_ros.bag.writer import MAX_CHUNK_SIZE
 from lie_regulator_ros.bag.writer import MIN_CHUNK_SIZE
+from lie_regulator_ros.nodes.common import MessageInfoCallback
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
@@ -204,25 +204,6 @@ def _check_topic_list(name: str, value: Sequence[str]) -> List[str]:
 
 def _topic_is_hidden(name: str) -> bool:
     return any(token.startswith('_') for token in name.split('/') if token)
-
-
-class _MessageInfoCallback:
-    """
-    A ``(msg, info)`` subscription callback that also accepts one ``(msg, info)`` tuple.
-
-    rclpy picks the with-message-info call form from the callback's two-parameter signature;
-    the SingleThreadedExecutor then calls ``callback(msg, info)`` while rclpy 7.1's
-    EventsExecutor calls ``callback((msg, info))``. Both work with this wrapper.
-    """
-
-    def __init__(self, callback: Callable[[bytes, Dict[str, Any]], None]) -> None:
-        self._callback = callback
-        self.__signature__ = inspect.signature(lambda msg, info: None)
-
-    def __call__(self, *args: Any) -> None:
-        if len(args) == 1:
-            args = tuple(args[0])
-        self._callback(*args)
 
 
 class Recorder(Node):
@@ -469,7 +450,7 @@ class Recorder(Node):
             except ValueError:
                 self._dropped += 1  # a message taken after close(): nothing to write to
 
-        return _MessageInfoCallback(callback)
+        return MessageInfoCallback(callback)
 
     def _maybe_flush(self) -> None:
         if self._writer is not None:
