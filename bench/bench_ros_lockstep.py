@@ -10,7 +10,9 @@ Benchmark: the ROS loop in lockstep vs the bare rclpy ping-pong floor; the recor
   after a warm-up, with the process CPU time, and completes the future.
 * Floor (``measure('floor', ...)``): bench/ros_pingpong.py, the same 13 publications per
   step (types, QoS, subscriptions, causality) between three bare nodes that compute
-  nothing, same probe.
+  nothing, same probe, with rclpy message objects; ``'serialized_floor'`` the same
+  ping-pong with serialised messages and raw subscriptions (no message conversion, as the
+  package's nodes do), on the EventsExecutor.
 * Executors: rclpy.experimental.EventsExecutor ('events', the package's default),
   SingleThreadedExecutor ('single'), MultiThreadedExecutor ('multi', 2 threads on this
   machine); loop and floor back to back, alternating order, 3 repetitions.  Judged on the
@@ -135,7 +137,8 @@ def session(kind: str, executor_kind: str, domain: int, record: bool = False,
             def attach(probe: ros_pingpong.StepProbe) -> None:
                 _probe_plant(plant, probe)
         else:
-            nodes = list(ros_pingpong.build_pingpong(context, loop_shape(), steps))
+            nodes = list(ros_pingpong.build_pingpong(
+                context, loop_shape(), steps, serialized=kind == 'serialized_floor'))
             plant = nodes[1]
 
             def attach(probe: ros_pingpong.StepProbe) -> None:
@@ -461,7 +464,8 @@ def run(quick: bool) -> dict:
         for ex in kinds:
             if rep >= reps_of[ex]:
                 continue
-            for kind in (('loop', 'floor') if rep % 2 == 0 else ('floor', 'loop')):
+            kinds_here = ('loop', 'floor') + (('serialized_floor',) if ex == 'events' else ())
+            for kind in (kinds_here if rep % 2 == 0 else kinds_here[::-1]):
                 res = measure(kind, ex, warmup, window_of[ex], DOMAIN_INPROC)
                 _log(f"{kind:5s} {ex:6s}: {res['steps_per_s']:7.0f} steps/s, "
                      f"{res['cpu_us_per_step']:6.0f} us CPU/step")
@@ -495,6 +499,22 @@ def run(quick: bool) -> dict:
             loop_steps_per_s=loop, floor_steps_per_s=floor, fraction_of_floor_cpu=frac,
             fraction_of_floor_wall=wall_frac, loop_cpu_us_per_step=cpu_loop,
             floor_cpu_us_per_step=cpu_floor))
+    frac_s = _pair_ratio(runs, 'kind', 'loop', 'serialized_floor', value='steps_per_cpu_s',
+                         executor='events')
+    cpu_loop = _cpu_med(runs, kind='loop', executor='events')
+    cpu_sfloor = _cpu_med(runs, kind='serialized_floor', executor='events')
+    fractions['serialized'] = frac_s
+    rows.append(harness.row(
+        'ROS lockstep loop (EventsExecutor) vs the serialised ping-pong floor (the same '
+        'messages pre-serialised, raw subscriptions: no message conversion)',
+        f'{1e6 / cpu_loop:.0f} steps/CPU-s = {cpu_loop:.0f} us CPU/step ({frac_s:.0%} of '
+        'this floor)',
+        f'{1e6 / cpu_sfloor:.0f} steps/CPU-s = {cpu_sfloor:.0f} us CPU/step; wall '
+        f"{_med(runs, kind='serialized_floor', executor='events'):.0f} steps/s (runs "
+        f"{_runs_text(runs, kind='serialized_floor', executor='events')})",
+        frac_s, f'>= {TARGET_FLOOR:.0%} of the floor', frac_s >= TARGET_FLOOR,
+        fraction_of_floor_cpu=frac_s, loop_cpu_us_per_step=cpu_loop,
+        floor_cpu_us_per_step=cpu_sfloor))
     # MultiThreadedExecutor diagnostic: its wait loop polls while a worker holds the GIL,
     # so the hand-off waits for the interpreter's switch interval (5 ms by default).
     switch = sys.getswitchinterval()
@@ -579,7 +599,7 @@ def run(quick: bool) -> dict:
     phases['three_process'] = time.perf_counter() - t2
 
     t3 = time.perf_counter()
-    if fractions['events'] < TARGET_FLOOR:
+    if min(fractions['events'], fractions['serialized']) < TARGET_FLOOR:
         short = 1.0 if quick else 1.5
         profile['loop_events'] = profile_run('loop', short, DOMAIN_INPROC)
         details['callback_breakdown'] = [callback_breakdown(kind, short, DOMAIN_INPROC)

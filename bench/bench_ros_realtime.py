@@ -33,8 +33,10 @@ QoS, as published), ``command/torque`` (reliable) and ``/diagnostics``.  After a
 
 The floor: the same at 1 kHz with the three ping-pong processes of bench/ros_pingpong.py
 in real time (``--realtime-period``: timers, the loop's messages and real-time QoS, no
-computation), under the same monitor.  ROS runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-on domains 92 (500 Hz), 93 (1 kHz) and 98 (floor).
+computation), under the same monitor, with message objects and (``--serialized``) with
+serialised messages and raw subscriptions as the package's nodes use.  ROS runs with
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on domains 92 (500 Hz), 93 (1 kHz), 98 (floor) and
+99 (serialised floor).
 """
 
 import math
@@ -53,7 +55,7 @@ import numpy as np
 
 NAME = 'ros_realtime'
 RATES = ((500, 0.002, 92), (1000, 0.001, 93))
-DOMAIN_FLOOR = 98
+DOMAIN_FLOOR, DOMAIN_SERIALIZED_FLOOR = 98, 99
 WARMUP_S = 2.0
 TARGET_P99_S = 1e-3
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -191,8 +193,9 @@ def _commands(kind: str, dt: float) -> dict:
     from lie_regulator_ros.config import load_scenario
     diag_period = load_scenario(str(harness.SCENARIO)).values['regulator']['diagnostics_period']
     script = str(harness.BENCH_DIR / 'ros_pingpong.py')
+    extra = ['--serialized'] if kind == 'serialized_floor' else []
     return {role: [sys.executable, script, '--role', role, '--realtime-period', f'{dt:g}',
-                   '--diag-every', str(max(1, int(round(diag_period / dt))))]
+                   '--diag-every', str(max(1, int(round(diag_period / dt))))] + extra
             for role in ('exosystem', 'plant', 'regulator')}
 
 
@@ -351,6 +354,7 @@ def run(quick: bool) -> dict:
     # The floor: the ping-pong nodes in real time at 1 kHz, no computation (what rclpy and
     # Fast DDS cost for the same messages between three processes on this machine).
     plan.append((1000, 0.001, DOMAIN_FLOOR, window, 'floor'))
+    plan.append((1000, 0.001, DOMAIN_SERIALIZED_FLOOR, window, 'serialized_floor'))
     results, rows = [], []
     for hz, dt, domain, win, kind in plan:
         res = run_rate(hz, dt, domain, win, kind=kind)
@@ -361,8 +365,9 @@ def run(quick: bool) -> dict:
              f"regulator {m['regulator_unused_imu_samples']}; CPU "
              + ', '.join(f'{k} {v:.0%}' for k, v in res['cpu_fraction_of_one_core'].items()))
         results.append(res)
-        label = (' (floor: the rclpy ping-pong in real time, no computation)'
-                 if kind == 'floor' else '')
+        label = {'floor': ' (floor: the rclpy ping-pong in real time, no computation)',
+                 'serialized_floor': ' (serialised floor: the same ping-pong with '
+                 'serialised messages and raw subscriptions)'}.get(kind, '')
         rows += _rows(res, label, target=hz == 1000 and kind == 'loop')
     notes = [
         'ROS real-time: latency = received_timestamp of the command at a monitor node '

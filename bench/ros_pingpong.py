@@ -19,8 +19,15 @@ computation; the messages are built once and only their stamps change):
 
 That is 2 nu + 9 publications per step (13 here, plus /diagnostics every 100 steps).  The
 loop's nodes do not use ``use_sim_time`` in lockstep (no rclpy TimeSource subscription),
-and neither do these.  ``test/bench/test_ros_bench.py`` checks the publications per step
-(topic, type, QoS, count) and the subscriptions against the real loop.
+and neither do these.
+
+Two floors: ``serialized=False`` sends rclpy message objects (a plain rclpy program: rclpy
+converts each message to and from its C form), ``serialized=True`` publishes the same
+messages pre-serialised (``Publisher.publish(bytes)``, stamps patched in the CDR bytes) and
+takes them with raw subscriptions, as the package's nodes do: what rclpy and the rmw cost
+with no message conversion at all.  ``test/bench/test_ros_bench.py`` checks the
+publications per step (topic, type, QoS, count) and the subscriptions against the real
+loop, for both.
 
 In-process use: :func:`build_pingpong` and :class:`StepProbe` (bench/bench_ros_lockstep.py);
 as separate processes (the three-process floor): ``python bench/ros_pingpong.py --role
@@ -31,6 +38,7 @@ plant|exosystem|regulator [--steps N]``; the plant prints ``pingpong: start <uni
 import argparse
 from dataclasses import dataclass
 import signal
+import struct
 import sys
 import threading
 import time
@@ -52,6 +60,7 @@ from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
@@ -88,6 +97,10 @@ class LoopShape:
         sec, nsec = divmod(self.start_ns + k * self.dt_ns, NS)
         return TimeMsg(sec=sec, nanosec=nsec)
 
+    def stamp_tuple(self, k: int) -> tuple[int, int]:
+        """Return the stamp t_k as (sec, nanosec)."""
+        return divmod(self.start_ns + k * self.dt_ns, NS)
+
 
 def make_executor(context: Context, kind: str) -> Executor:
     """Return an executor: 'events' or 'single' as the package makes them, or 'multi'."""
@@ -96,10 +109,6 @@ def make_executor(context: Context, kind: str) -> Executor:
     if kind not in EXECUTOR_KINDS:
         raise ValueError(f'executor: must be one of {", ".join(EXECUTOR_KINDS)}, got {kind!r}')
     return package_make_executor(context, kind)
-
-
-def _same(stamp: TimeMsg, expected: TimeMsg) -> bool:
-    return stamp.sec == expected.sec and stamp.nanosec == expected.nanosec
 
 
 def _vector_msg(frame: str) -> Vector3Stamped:
@@ -128,35 +137,78 @@ def _diagnostics(node_name: str) -> DiagnosticArray:
     return arr
 
 
+_STAMP = struct.Struct('<iI')      # header.stamp (or Clock.clock) after the CDR header
+
+
+class _Wire:
+    """
+    How a floor node sends and reads its messages: rclpy message objects or CDR bytes.
+
+    ``out(msg)`` returns what is published (the object, or a serialised copy to patch);
+    ``send(pub, out, stamp)`` publishes it stamped (sec, nanosec); ``stamp(msg)`` reads it.
+    """
+
+    def __init__(self, serialized: bool) -> None:
+        """Choose message objects (False) or serialised messages (True)."""
+        self.serialized = serialized
+
+    def out(self, msg: Any) -> Any:
+        """Return the outgoing form of `msg`."""
+        return bytearray(serialize_message(msg)) if self.serialized else msg
+
+    def send(self, pub: Any, out: Any, stamp: tuple[int, int]) -> None:
+        """Publish `out` with this stamp."""
+        if self.serialized:
+            _STAMP.pack_into(out, 4, *stamp)
+            pub.publish(bytes(out))
+            return
+        target = out.clock if isinstance(out, Clock) else out.header.stamp
+        target.sec, target.nanosec = stamp
+        pub.publish(out)
+
+    def stamp(self, msg: Any) -> tuple[int, int]:
+        """Return the (sec, nanosec) stamp of an incoming message."""
+        if self.serialized:
+            return _STAMP.unpack_from(msg, 4)
+        stamp = msg.header.stamp
+        return stamp.sec, stamp.nanosec
+
+
 class PingExosystem(Node):
     """On /clock t_k publish the reference messages stamped t_k (no computation)."""
 
-    def __init__(self, shape: LoopShape, *, context: Context) -> None:
+    def __init__(self, shape: LoopShape, *, context: Context, serialized: bool = False) -> None:
         """Create the publishers and the /clock subscriptions."""
         super().__init__('exosystem', context=context)
+        self.wire = wire = _Wire(serialized)
         qos = lockstep_qos()
         self._pubs = [self.create_publisher(Vector3Stamped, f'reference/direction_{i}', qos)
                       for i in range(shape.nu)]
         self._pubs += [self.create_publisher(Vector3Stamped, 'reference/velocity', qos),
                        self.create_publisher(Vector3Stamped, 'reference/acceleration', qos),
                        self.create_publisher(QuaternionStamped, 'reference/attitude', qos)]
-        self._msgs = [_vector_msg('world') for _ in range(shape.nu + 2)]
-        self._msgs.append(_quaternion_msg('world'))
-        self.create_subscription(Clock, '/clock', self._on_clock, qos)
+        self._msgs = [wire.out(_vector_msg('world')) for _ in range(shape.nu + 2)]
+        self._msgs.append(wire.out(_quaternion_msg('world')))
+        self.create_subscription(Clock, '/clock', self._on_clock, qos, raw=serialized)
 
-    def _on_clock(self, msg: Clock) -> None:
-        stamp = msg.clock
+    def _on_clock(self, msg: Any) -> None:
+        wire = self.wire
+        if wire.serialized:
+            stamp = _STAMP.unpack_from(msg, 4)
+        else:
+            stamp = msg.clock.sec, msg.clock.nanosec
         for pub, out in zip(self._pubs, self._msgs):
-            out.header.stamp = stamp
-            pub.publish(out)
+            wire.send(pub, out, stamp)
 
 
 class PingPlant(Node):
     """Own /clock; measure when all directions of t_k are in; step on the command."""
 
-    def __init__(self, shape: LoopShape, *, context: Context, steps: int = 0) -> None:
+    def __init__(self, shape: LoopShape, *, context: Context, steps: int = 0,
+                 serialized: bool = False) -> None:
         """Create the publishers and subscriptions; `steps` > 0 stops after that many."""
         super().__init__('plant', context=context)
+        self.wire = wire = _Wire(serialized)
         self.shape = shape
         self.k = 0
         self.last_step = steps or None
@@ -164,7 +216,7 @@ class PingPlant(Node):
         self.started = False
         #: Called with the new step index after each command (the benchmark's probe).
         self.on_step: Optional[Callable[[int], None]] = None
-        self._stamp = shape.stamp(0)
+        self._stamp = shape.stamp_tuple(0)
         self._got = 0
         qos = lockstep_qos()
         self._pub_clock = self.create_publisher(Clock, '/clock', qos)
@@ -176,39 +228,38 @@ class PingPlant(Node):
         imu.header.frame_id = 'base_link'
         imu.orientation_covariance[0] = -1.0
         imu.linear_acceleration_covariance[0] = -1.0
-        self._msgs = [_vector_msg('base_link') for _ in range(shape.nu)]
-        self._msgs += [imu, _quaternion_msg('world')]
-        self._clock = Clock()
+        self._msgs = [wire.out(_vector_msg('base_link')) for _ in range(shape.nu)]
+        self._msgs += [wire.out(imu), wire.out(_quaternion_msg('world'))]
+        self._clock = wire.out(Clock())
         for i in range(shape.nu):
             self.create_subscription(Vector3Stamped, f'reference/direction_{i}',
-                                     self._on_direction, qos)
-        self.create_subscription(WrenchStamped, 'command/torque', self._on_command, qos)
+                                     self._on_direction, qos, raw=serialized)
+        self.create_subscription(WrenchStamped, 'command/torque', self._on_command, qos,
+                                 raw=serialized)
 
     def start(self) -> None:
         """Publish /clock of step 0."""
         self.started = True
-        self._clock.clock = self._stamp
-        self._pub_clock.publish(self._clock)
+        self.wire.send(self._pub_clock, self._clock, self._stamp)
 
-    def _on_direction(self, msg: Vector3Stamped) -> None:
-        if not _same(msg.header.stamp, self._stamp):
+    def _on_direction(self, msg: Any) -> None:
+        if self.wire.stamp(msg) != self._stamp:
             return
         self._got += 1
         if self._got == self.shape.nu:
             for pub, out in zip(self._pubs, self._msgs):
-                out.header.stamp = self._stamp
-                pub.publish(out)
+                self.wire.send(pub, out, self._stamp)
 
-    def _on_command(self, msg: WrenchStamped) -> None:
-        if self.finished or not _same(msg.header.stamp, self._stamp):
+    def _on_command(self, msg: Any) -> None:
+        if self.finished or self.wire.stamp(msg) != self._stamp:
             return
         if self.last_step is not None and self.k >= self.last_step:
             self.finished = True
             return
         self.k += 1
         self._got = 0
-        self._stamp = self._clock.clock = self.shape.stamp(self.k)
-        self._pub_clock.publish(self._clock)
+        self._stamp = self.shape.stamp_tuple(self.k)
+        self.wire.send(self._pub_clock, self._clock, self._stamp)
         if self.on_step is not None:
             self.on_step(self.k)
 
@@ -216,52 +267,55 @@ class PingPlant(Node):
 class PingRegulator(Node):
     """When all measurements of t_k are in, publish the command and monitoring messages."""
 
-    def __init__(self, shape: LoopShape, *, context: Context) -> None:
+    def __init__(self, shape: LoopShape, *, context: Context, serialized: bool = False) -> None:
         """Create the publishers and subscriptions."""
         super().__init__('regulator', context=context)
+        self.wire = wire = _Wire(serialized)
         self.shape = shape
-        self._stamp = shape.stamp(0)
+        self._stamp = shape.stamp_tuple(0)
         self._k = 0
         self._got = 0
         self._need = shape.nu + 1
         qos = lockstep_qos()
         for i in range(shape.nu):
             self.create_subscription(Vector3Stamped, f'measurements/direction_{i}',
-                                     self._on_input, qos)
-        self.create_subscription(Imu, 'imu', self._on_input, qos)
+                                     self._on_input, qos, raw=serialized)
+        self.create_subscription(Imu, 'imu', self._on_input, qos, raw=serialized)
         self._pub_cmd = self.create_publisher(WrenchStamped, 'command/torque', qos)
         self._pub_delta = self.create_publisher(Float64MultiArray, 'regulator/internal_model',
                                                 qos)
         self._pub_metrics = self.create_publisher(Float64MultiArray, 'regulator/metrics', qos)
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', qos)
-        self._cmd = WrenchStamped()
-        self._cmd.header.frame_id = 'base_link'
-        self._delta = Float64MultiArray()
-        self._delta.layout.dim = [MultiArrayDimension(label='delta', size=shape.delta_size,
-                                                      stride=shape.delta_size)]
-        self._delta.data = [0.0] * shape.delta_size
-        self._metrics = Float64MultiArray()
-        self._metrics.layout.dim = [MultiArrayDimension(
+        cmd = WrenchStamped()
+        cmd.header.frame_id = 'base_link'
+        self._cmd = wire.out(cmd)
+        delta = Float64MultiArray()
+        delta.layout.dim = [MultiArrayDimension(label='delta', size=shape.delta_size,
+                                                stride=shape.delta_size)]
+        delta.data = [0.0] * shape.delta_size
+        metrics = Float64MultiArray()
+        metrics.layout.dim = [MultiArrayDimension(
             label='cost,rate_error_norm,command_norm', size=3, stride=3)]
-        self._metrics.data = [0.0, 0.0, 0.0]
-        self._diag = _diagnostics(self.get_name())
+        metrics.data = [0.0, 0.0, 0.0]
+        # Unstamped: published as they are (bytes when serialised).
+        self._delta = bytes(wire.out(delta)) if serialized else delta
+        self._metrics = bytes(wire.out(metrics)) if serialized else metrics
+        self._diag = wire.out(_diagnostics(self.get_name()))
 
     def _on_input(self, msg: Any) -> None:
-        if not _same(msg.header.stamp, self._stamp):
+        if self.wire.stamp(msg) != self._stamp:
             return
         self._got += 1
         if self._got < self._need:
             return
-        self._cmd.header.stamp = self._stamp
-        self._pub_cmd.publish(self._cmd)
+        self.wire.send(self._pub_cmd, self._cmd, self._stamp)
         self._pub_delta.publish(self._delta)
         self._pub_metrics.publish(self._metrics)
         if self._k % self.shape.diag_every == 0:
-            self._diag.header.stamp = self._stamp
-            self._pub_diag.publish(self._diag)
+            self.wire.send(self._pub_diag, self._diag, self._stamp)
         self._k += 1
         self._got = 0
-        self._stamp = self.shape.stamp(self._k)
+        self._stamp = self.shape.stamp_tuple(self._k)
 
 
 # ---------------------------------------------------------------------------- real time
@@ -285,53 +339,55 @@ class RealtimePingSource(Node):
     role 'exosystem': reference/direction_<i>, velocity, acceleration, attitude; role
     'plant': measurements/direction_<i>, imu, ground_truth/attitude, subscribed to the
     reference directions and the command as the plant is.  Stamped with the node clock's
-    now; the same types and real-time QoS as the loop; no computation.
+    now; the same types and real-time QoS as the loop; no computation; message objects or
+    (`serialized`) CDR bytes and raw subscriptions.
     """
 
     def __init__(self, role: str, shape: LoopShape, period: float, *,
-                 context: Context) -> None:
+                 context: Context, serialized: bool = False) -> None:
         """Create the publishers, the subscriptions (plant) and the timer."""
         super().__init__(role, context=context)
+        self.wire = wire = _Wire(serialized)
         qos = _sensor_qos()
         if role == 'exosystem':
             topics = [f'reference/direction_{i}' for i in range(shape.nu)] + [
                 'reference/velocity', 'reference/acceleration']
             self._pubs = [self.create_publisher(Vector3Stamped, t, qos) for t in topics]
-            self._msgs = [_vector_msg('world') for _ in topics]
+            self._msgs = [wire.out(_vector_msg('world')) for _ in topics]
             self._pubs.append(self.create_publisher(QuaternionStamped, 'reference/attitude',
                                                     qos))
-            self._msgs.append(_quaternion_msg('world'))
+            self._msgs.append(wire.out(_quaternion_msg('world')))
         else:
             self._pubs = [self.create_publisher(Vector3Stamped, f'measurements/direction_{i}',
                                                 qos) for i in range(shape.nu)]
-            self._msgs = [_vector_msg('base_link') for _ in range(shape.nu)]
+            self._msgs = [wire.out(_vector_msg('base_link')) for _ in range(shape.nu)]
             imu = Imu()
             imu.header.frame_id = 'base_link'
             self._pubs.append(self.create_publisher(Imu, 'imu', qos))
-            self._msgs.append(imu)
+            self._msgs.append(wire.out(imu))
             self._pubs.append(self.create_publisher(QuaternionStamped, 'ground_truth/attitude',
                                                     qos))
-            self._msgs.append(_quaternion_msg('world'))
+            self._msgs.append(wire.out(_quaternion_msg('world')))
             for i in range(shape.nu):
                 self.create_subscription(Vector3Stamped, f'reference/direction_{i}',
-                                         lambda msg: None, qos)
+                                         lambda msg: None, qos, raw=serialized)
             self.create_subscription(WrenchStamped, 'command/torque', lambda msg: None,
-                                     _command_qos())
+                                     _command_qos(), raw=serialized)
         self.create_timer(period, self._on_timer)
 
     def _on_timer(self) -> None:
-        stamp = self.get_clock().now().to_msg()
+        stamp = divmod(self.get_clock().now().nanoseconds, NS)
         for pub, msg in zip(self._pubs, self._msgs):
-            msg.header.stamp = stamp
-            pub.publish(msg)
+            self.wire.send(pub, msg, stamp)
 
 
 class RealtimePingRegulator(PingRegulator):
     """Real-time floor of the regulator: answer each complete set stamped like its Imu."""
 
-    def __init__(self, shape: LoopShape, *, context: Context) -> None:
+    def __init__(self, shape: LoopShape, *, context: Context, serialized: bool = False) -> None:
         """Create the publishers (as the lockstep floor) and sensor-QoS subscriptions."""
         Node.__init__(self, 'regulator', context=context)
+        self.wire = wire = _Wire(serialized)
         self.shape = shape
         self._k = 0
         self._need = shape.nu + 1
@@ -339,25 +395,27 @@ class RealtimePingRegulator(PingRegulator):
         qos = _sensor_qos()
         for i in range(shape.nu):
             self.create_subscription(Vector3Stamped, f'measurements/direction_{i}',
-                                     self._on_sample, qos)
-        self.create_subscription(Imu, 'imu', self._on_sample, qos)
+                                     self._on_sample, qos, raw=serialized)
+        self.create_subscription(Imu, 'imu', self._on_sample, qos, raw=serialized)
         self._pub_cmd = self.create_publisher(WrenchStamped, 'command/torque', _command_qos())
         self._pub_delta = self.create_publisher(Float64MultiArray, 'regulator/internal_model',
                                                 lockstep_qos())
         self._pub_metrics = self.create_publisher(Float64MultiArray, 'regulator/metrics',
                                                   lockstep_qos())
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', lockstep_qos())
-        self._cmd = WrenchStamped()
-        self._cmd.header.frame_id = 'base_link'
-        self._delta = Float64MultiArray()
-        self._delta.data = [0.0] * shape.delta_size
-        self._metrics = Float64MultiArray()
-        self._metrics.data = [0.0, 0.0, 0.0]
-        self._diag = _diagnostics(self.get_name())
+        cmd = WrenchStamped()
+        cmd.header.frame_id = 'base_link'
+        self._cmd = wire.out(cmd)
+        delta = Float64MultiArray()
+        delta.data = [0.0] * shape.delta_size
+        metrics = Float64MultiArray()
+        metrics.data = [0.0, 0.0, 0.0]
+        self._delta = bytes(wire.out(delta)) if serialized else delta
+        self._metrics = bytes(wire.out(metrics)) if serialized else metrics
+        self._diag = wire.out(_diagnostics(self.get_name()))
 
     def _on_sample(self, msg: Any) -> None:
-        stamp = msg.header.stamp
-        key = (stamp.sec, stamp.nanosec)
+        key = self.wire.stamp(msg)
         got = self._seen.get(key, 0) + 1
         if got < self._need:
             if len(self._seen) > 16:
@@ -365,22 +423,21 @@ class RealtimePingRegulator(PingRegulator):
             self._seen[key] = got
             return
         self._seen.pop(key, None)
-        self._cmd.header.stamp = stamp
-        self._pub_cmd.publish(self._cmd)
+        self.wire.send(self._pub_cmd, self._cmd, key)
         self._pub_delta.publish(self._delta)
         self._pub_metrics.publish(self._metrics)
         if self._k % self.shape.diag_every == 0:
-            self._diag.header.stamp = stamp
-            self._pub_diag.publish(self._diag)
+            self.wire.send(self._pub_diag, self._diag, key)
         self._k += 1
 
 
-def build_pingpong(context: Context, shape: LoopShape = LoopShape(),
-                   steps: int = 0) -> tuple[PingExosystem, PingPlant, PingRegulator]:
+def build_pingpong(context: Context, shape: LoopShape = LoopShape(), steps: int = 0,
+                   serialized: bool = False
+                   ) -> tuple[PingExosystem, PingPlant, PingRegulator]:
     """Return the three ping-pong nodes in `context` (not added to any executor)."""
-    return (PingExosystem(shape, context=context), PingPlant(shape, context=context,
-                                                             steps=steps),
-            PingRegulator(shape, context=context))
+    return (PingExosystem(shape, context=context, serialized=serialized),
+            PingPlant(shape, context=context, steps=steps, serialized=serialized),
+            PingRegulator(shape, context=context, serialized=serialized))
 
 
 # ----------------------------------------------------------------------- measuring helpers
@@ -513,6 +570,8 @@ def main(argv: Optional[list] = None) -> int:
                         help='real-time floor: timers at this period (s) instead of lockstep')
     parser.add_argument('--diag-every', type=int, default=LoopShape.diag_every, metavar='N',
                         help='regulator: /diagnostics every N sample sets')
+    parser.add_argument('--serialized', action='store_true',
+                        help='publish serialised messages and take them raw (no conversion)')
     args = parser.parse_args(argv)
     stop = threading.Event()
 
@@ -526,12 +585,15 @@ def main(argv: Optional[list] = None) -> int:
     shape = LoopShape(diag_every=max(1, args.diag_every))
     period = args.realtime_period
     if period > 0.0:
-        node = (RealtimePingRegulator(shape, context=context) if args.role == 'regulator'
-                else RealtimePingSource(args.role, shape, period, context=context))
+        node = (RealtimePingRegulator(shape, context=context, serialized=args.serialized)
+                if args.role == 'regulator' else
+                RealtimePingSource(args.role, shape, period, context=context,
+                                   serialized=args.serialized))
     else:
-        node = {'exosystem': lambda: PingExosystem(shape, context=context),
-                'plant': lambda: PingPlant(shape, context=context, steps=args.steps),
-                'regulator': lambda: PingRegulator(shape, context=context)}[args.role]()
+        wire = {'context': context, 'serialized': args.serialized}
+        node = {'exosystem': lambda: PingExosystem(shape, **wire),
+                'plant': lambda: PingPlant(shape, steps=args.steps, **wire),
+                'regulator': lambda: PingRegulator(shape, **wire)}[args.role]()
     executor = make_executor(context, args.executor)
     executor.add_node(node)
     try:

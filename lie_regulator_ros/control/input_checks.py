@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike
 #: 'late' are also used by the regulator node's lockstep sequencing; 'stale' is a hold
 #: reason (see HOLD_REASONS) kept here for compatibility.
 REASONS = ('nonfinite', 'zero_norm', 'bad_norm', 'wrong_frame', 'out_of_order', 'too_fast',
-           'future', 'off_grid', 'late', 'stale')
+           'future', 'off_grid', 'late', 'stale', 'malformed')
 #: Why a step is a safe hold: an input never had a valid sample / its latest valid sample
 #: is too old / the law produced NaN or Inf / the step raised.
 HOLD_REASONS = ('no_data', 'stale', 'law_nonfinite', 'step_error')

@@ -198,8 +198,11 @@ class StepClock:
 
     def step_of(self, stamp: TimeMsg) -> Optional[int]:
         """Return the step index of a stamp, or None if it is not on the step grid."""
-        offset = stamp.sec * _NS + stamp.nanosec - self.t0_ns
-        k, rest = divmod(offset, self.dt_ns)
+        return self.step_of_ns(stamp.sec * _NS + stamp.nanosec)
+
+    def step_of_ns(self, stamp_ns: int) -> Optional[int]:
+        """Return the step index of a time (integer ns), or None if not on the step grid."""
+        k, rest = divmod(stamp_ns - self.t0_ns, self.dt_ns)
         if rest or k < 0:
             return None
         return k
@@ -213,11 +216,6 @@ def ns_to_stamp(ns: int) -> TimeMsg:
     """Return a builtin_interfaces/Time for integer nanoseconds."""
     sec, nsec = divmod(int(ns), _NS)
     return TimeMsg(sec=sec, nanosec=nsec)
-
-
-def write_stamp(stamp: TimeMsg, ns: int) -> None:
-    """Set a builtin_interfaces/Time in place to integer nanoseconds."""
-    stamp.sec, stamp.nanosec = divmod(int(ns), _NS)
 
 
 def stamp_to_ns(stamp: TimeMsg) -> int:
@@ -304,19 +302,6 @@ def vector3(msg: Any) -> np.ndarray:
 def set_vector3(msg: Any, v: Any) -> None:
     """Write a (3,) array or 3 floats into a geometry_msgs/Vector3 (float64: no rounding)."""
     msg.x, msg.y, msg.z = float(v[0]), float(v[1]), float(v[2])
-
-
-def stamped(msg_type: Any, frame_id: str, stamp: TimeMsg) -> Any:
-    """
-    Return a message of a stamped type whose header shares the Time object `stamp`.
-
-    Nodes build their outgoing messages once and update one shared stamp per step: publish
-    serialises at once, so reuse is safe and saves the message constructors (~10 us each).
-    """
-    msg = msg_type()
-    msg.header.frame_id = frame_id
-    msg.header.stamp = stamp
-    return msg
 
 
 class MessageInfoCallback:

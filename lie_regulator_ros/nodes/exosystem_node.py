@@ -12,6 +12,8 @@ Publishes (relative names, frame ``world``), all stamped with the sample time t_
 Lockstep: the node follows ``/clock``; on t_k it advances its
 :class:`~lie_regulator_ros.sim.components.ReferenceGenerator` to step k and publishes; a
 repeated t_k re-publishes the cached outputs.  Real-time: a timer at control_period.
+Messages go out serialised and /clock is taken raw (:mod:`.cdr`: no rclpy message objects
+on the per-step path).
 """
 
 from typing import Optional, Sequence
@@ -25,6 +27,7 @@ from rosgraph_msgs.msg import Clock
 from .. import config
 from .. import lie
 from ..sim.components import ReferenceGenerator, ReferenceState
+from . import cdr
 from .common import direction_topic
 from .common import lockstep_qos
 from .common import LOCKSTEP
@@ -34,9 +37,7 @@ from .common import RealtimeTicker
 from .common import run_node
 from .common import sensor_qos
 from .common import stamp_to_ns
-from .common import stamped
 from .common import WORLD_FRAME
-from .common import write_stamp
 
 
 class ExosystemNode(LoopNode):
@@ -52,16 +53,12 @@ class ExosystemNode(LoopNode):
         self.generator = ReferenceGenerator(exo, lie.get_group(values['group']), y_ring)
         self.state: ReferenceState = self.generator.initial_state(X_d0)
         self.k = 0
-        self._filled = False               # the messages hold step k's outputs
-        # Outgoing messages, built once; one shared stamp (see common.stamped).
-        self._stamp = TimeMsg()
-        self._msgs = [stamped(Vector3Stamped, WORLD_FRAME, self._stamp)
-                      for _ in range(y_ring.shape[0] + 2)]
-        self._msgs.append(stamped(QuaternionStamped, WORLD_FRAME, self._stamp))
+        self._filled = False               # self._payloads hold step k's outputs
+        self._payloads: list[bytes] = []
+        self._vector_writer = cdr.vector3_writer(WORLD_FRAME)
+        self._attitude_writer = cdr.quaternion_writer(WORLD_FRAME)
         # [C; C S] w = (velocity C w, acceleration C S w) in one product
         self._vel_acc = np.vstack([exo.C, exo.C @ exo.S])
-        self._vectors = [msg.vector for msg in self._msgs[:-1]]    # fixed sub-messages
-        self._quaternion = self._msgs[-1].quaternion
         self.stale = 0
         self.republished = 0
         qos = sensor_qos(self.timing)
@@ -73,7 +70,7 @@ class ExosystemNode(LoopNode):
         self._pub_att = self.create_publisher(QuaternionStamped, 'reference/attitude', qos)
         if self.timing == LOCKSTEP:
             self._clock_sub = self.create_subscription(Clock, '/clock', self._on_clock,
-                                                       lockstep_qos())
+                                                       lockstep_qos(), raw=True)
         else:
             self.ticker = RealtimeTicker(self.steps.dt_ns)
             self._timer = self.create_timer(self.steps.dt, self._on_timer)
@@ -90,18 +87,19 @@ class ExosystemNode(LoopNode):
             self._filled = False
 
     def _fill(self, stamp_ns: int) -> None:
-        """Write the current step's outputs into the reused messages."""
+        """Serialise the current step's outputs (directions, velocity, acceleration, R_d)."""
         st = self.state
-        write_stamp(self._stamp, stamp_ns)
+        sec, nanosec = cdr.split_stamp(stamp_ns)
         values = self.generator.directions(st).tolist()
         va = (self._vel_acc @ st.w).tolist()
         half = len(va) // 2
         values.append(va[:3])
         values.append(va[half:half + 3])
-        for vec, (x, y, z) in zip(self._vectors, values):
-            vec.x, vec.y, vec.z = x, y, z
-        q = self._quaternion
-        q.x, q.y, q.z, q.w = matrix_to_quaternion(st.X_d)
+        encode = self._vector_writer.encode
+        payloads = [encode(sec, nanosec, v) for v in values]
+        payloads.append(self._attitude_writer.encode(sec, nanosec,
+                                                     matrix_to_quaternion(st.X_d)))
+        self._payloads = payloads
         self._filled = True
 
     def publish_current(self, stamp: Optional[TimeMsg] = None) -> None:
@@ -109,11 +107,17 @@ class ExosystemNode(LoopNode):
         if not self._filled:
             self._fill(self.steps.ns(self.k) if stamp is None else stamp_to_ns(stamp))
         pubs = self._pub_dirs + [self._pub_vel, self._pub_acc, self._pub_att]
-        for pub, msg in zip(pubs, self._msgs):
-            pub.publish(msg)
+        for pub, payload in zip(pubs, self._payloads):
+            pub.publish(payload)
 
-    def _on_clock(self, msg: Clock) -> None:
-        k = self.steps.step_of(msg.clock)
+    def _on_clock(self, data: bytes) -> None:
+        try:
+            k = self.steps.step_of_ns(cdr.read_clock(data))
+        except cdr.CdrError as err:
+            self.stale += 1
+            self.get_logger().error(f'exosystem: /clock dropped: {err}',
+                                    throttle_duration_sec=2.0)
+            return
         if k is None or k < self.k:
             self.stale += 1
             return

@@ -22,6 +22,7 @@ import numpy as np
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 
 from ..sim.faults import corrupt_message
 from ..sim.faults import drops_message
@@ -78,8 +79,11 @@ class PublisherFaults:
               ) -> Callable[[Any], None]:
         field = 'angular_velocity' if channel == self.nu else 'vector'
         faults = self.faults
+        msg_type = self.plant._pubs_out[channel].msg_type
 
         def wrapper(msg: Any) -> None:
+            if isinstance(msg, bytes):      # the plant publishes serialised messages
+                msg = deserialize_message(msg, msg_type)
             k = self._step(msg, channel)
             attempt = self._attempts.get((k, channel), 0)
             self._attempts[(k, channel)] = attempt + 1

@@ -19,14 +19,17 @@ measure and publish; on the command stamped t_k advance by dt
 (:meth:`~lie_regulator_ros.sim.components.SampledPlant.advance`) and publish /clock t_{k+1}.
 Start waits until the endpoints are matched; a steady-clock watchdog re-publishes the
 current step after watchdog_period s without progress.  Real-time: a timer at
-control_period integrates with the latest command held.
+control_period integrates with the latest command held, or with zero once the latest
+command is older than ``command_timeout`` (a dead or stalled regulator; counted in
+``timed_out_periods``, logged on entry and exit).  Messages go out serialised and
+come in raw (:mod:`.cdr`: no rclpy message objects on the per-step path); a malformed
+input is counted in ``malformed`` and dropped.
 """
 
 import math
 import time
 from typing import Optional, Sequence
 
-from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import TwistStamped
 from geometry_msgs.msg import Vector3Stamped
@@ -40,6 +43,7 @@ from sensor_msgs.msg import Imu
 from .. import config
 from .. import lie
 from ..sim.components import PlantState, SampledPlant
+from . import cdr
 from .common import BODY_FRAME
 from .common import command_qos
 from .common import direction_topic
@@ -50,15 +54,12 @@ from .common import matrix_to_quaternion
 from .common import RealtimeTicker
 from .common import run_node
 from .common import sensor_qos
-from .common import set_vector3
-from .common import stamped
 from .common import Throttle
 from .common import WORLD_FRAME
-from .common import write_stamp
 
-#: Plant model -> (command topic, message type).
-COMMAND_TOPICS = {'rigid_body': ('command/torque', WrenchStamped),
-                  'kinematic': ('command/body_rate', TwistStamped)}
+#: Plant model -> (command topic, message type, reader of its vector).
+COMMAND_TOPICS = {'rigid_body': ('command/torque', WrenchStamped, cdr.READ_TORQUE),
+                  'kinematic': ('command/body_rate', TwistStamped, cdr.READ_BODY_RATE)}
 
 
 class PlantNode(LoopNode):
@@ -97,21 +98,19 @@ class PlantNode(LoopNode):
         self.finished = False
         self.measured = False      # measurements of step k published
         self.command: np.ndarray = np.zeros(self.group.tangent_dim)
+        self.command_timeout_ns = int(round(values['command_timeout'] * 1e9))
+        self._command_ns: Optional[int] = None      # real time: stamp of the held command
+        self.timed_out_periods = 0
+        self._timed_out = False
         self._dirs: dict[int, list] = {}
-        # Outgoing messages, built once; one shared stamp (see common.stamped).
-        self._stamp = TimeMsg()
-        self._msgs_meas = [stamped(Vector3Stamped, BODY_FRAME, self._stamp)
-                           for _ in range(self.nu)]
-        imu = self._msg_imu = stamped(Imu, BODY_FRAME, self._stamp)
-        imu.orientation_covariance[0] = -1.0
-        imu.linear_acceleration_covariance[0] = -1.0
-        var = cfg.rate_noise_std ** 2
-        imu.angular_velocity_covariance[0] = var
-        imu.angular_velocity_covariance[4] = var
-        imu.angular_velocity_covariance[8] = var
-        self._msg_truth = stamped(QuaternionStamped, WORLD_FRAME, self._stamp)
-        self._msg_clock = Clock()
+        # Outgoing messages: serialised per step into these templates (see .cdr).
+        self._meas_writer = cdr.vector3_writer(BODY_FRAME)
+        self._imu_writer = cdr.imu_rate_writer(BODY_FRAME, cfg.rate_noise_std ** 2)
+        self._truth_writer = cdr.quaternion_writer(WORLD_FRAME)
+        self._clock_writer = cdr.ClockWriter()
+        self._payloads: list[bytes] = []        # measurements, Imu, ground truth of step k
         self.stale = 0
+        self.malformed = 0
         self.watchdog_republished = 0
         self._latest_dirs: dict[int, np.ndarray] = {}
 
@@ -121,13 +120,15 @@ class PlantNode(LoopNode):
                           for i in range(self.nu)]
         self._pub_imu = self.create_publisher(Imu, 'imu', qos)
         self._pub_truth = self.create_publisher(QuaternionStamped, 'ground_truth/attitude', qos)
+        self._pubs_out = self._pub_meas + [self._pub_imu, self._pub_truth]
         self._subs_dirs = [
             self.create_subscription(Vector3Stamped, direction_topic('reference', i),
-                                     lambda msg, i=i: self._on_direction(i, msg), qos)
+                                     lambda data, i=i: self._on_direction(i, data), qos,
+                                     raw=True)
             for i in range(self.nu)]
-        topic, msg_type = COMMAND_TOPICS[self.model]
+        topic, msg_type, self._read_command = COMMAND_TOPICS[self.model]
         self._sub_cmd = self.create_subscription(msg_type, topic, self._on_command,
-                                                 command_qos(self.timing))
+                                                 command_qos(self.timing), raw=True)
         if self.timing == LOCKSTEP:
             self._pub_clock = self.create_publisher(Clock, '/clock', lockstep_qos())
             self.watchdog_period = values['watchdog_period']
@@ -183,9 +184,7 @@ class PlantNode(LoopNode):
         self._last_progress = time.monotonic()
 
     def _publish_clock(self) -> None:
-        msg = self._msg_clock
-        write_stamp(msg.clock, self.steps.ns(self.k))
-        self._pub_clock.publish(msg)
+        self._pub_clock.publish(self._clock_writer.encode(*cdr.split_stamp(self.steps.ns(self.k))))
 
     def _on_watchdog(self) -> None:
         if self.finished:
@@ -217,28 +216,45 @@ class PlantNode(LoopNode):
         else:
             self._publish_clock()
 
-    def _on_direction(self, i: int, msg: Vector3Stamped) -> None:
-        v = msg.vector
-        if self.timing != LOCKSTEP:
-            self._latest_dirs[i] = [v.x, v.y, v.z]
+    def _read(self, reader: cdr.StampedReader, data: bytes) -> Optional[tuple]:
+        """Return (stamp_ns, frame_id, values) of a raw input, or None if malformed."""
+        try:
+            return reader(data)
+        except cdr.CdrError as err:
+            self.malformed += 1
+            self.get_logger().error(f'plant: input dropped ({self.malformed} so far): {err}',
+                                    throttle_duration_sec=2.0)
+            return None
+
+    def _on_direction(self, i: int, data: bytes) -> None:
+        sample = self._read(cdr.READ_VECTOR3, data)
+        if sample is None:
             return
-        k = self.steps.step_of(msg.header.stamp)
+        stamp_ns, _, v = sample
+        if self.timing != LOCKSTEP:
+            self._latest_dirs[i] = list(v)
+            return
+        k = self.steps.step_of_ns(stamp_ns)
         if k != self.k or self.measured or not self.started:
             self.stale += 1
             return
-        self._dirs[i] = [v.x, v.y, v.z]
+        self._dirs[i] = list(v)
         if len(self._dirs) == self.nu:
             self._measure_and_publish(self.steps.ns(self.k),
                                       [self._dirs[j] for j in range(self.nu)])
 
-    def _on_command(self, msg) -> None:
-        command = self._command_vector(msg)
+    def _on_command(self, data: bytes) -> None:
+        sample = self._read(self._read_command, data)
+        if sample is None:
+            return
+        stamp_ns, _, command = sample
         finite = math.isfinite(sum(command))
         if self.timing != LOCKSTEP:
-            if finite:
+            if finite and (self._command_ns is None or stamp_ns > self._command_ns):
                 self.command = np.array(command)
+                self._command_ns = stamp_ns
             return
-        k = self.steps.step_of(msg.header.stamp)
+        k = self.steps.step_of_ns(stamp_ns)
         if k != self.k or not self.measured or self.finished:
             self.stale += 1
             return
@@ -259,35 +275,48 @@ class PlantNode(LoopNode):
         self._progress()
         self._publish_clock()
 
-    def _command_vector(self, msg) -> list:
-        v = msg.wrench.torque if self.model == 'rigid_body' else msg.twist.angular
-        return [v.x, v.y, v.z]
-
     # ---------------------------------------------------------------------- measurement
     def _measure_and_publish(self, stamp_ns: int, inertial: list) -> None:
         y, rate = self.plant.measure_lists(self.state, inertial, self.rng)
-        write_stamp(self._stamp, stamp_ns)
-        for msg, v in zip(self._msgs_meas, y):
-            set_vector3(msg.vector, v)
-        set_vector3(self._msg_imu.angular_velocity, rate)
-        q = self._msg_truth.quaternion
-        q.x, q.y, q.z, q.w = matrix_to_quaternion(self.state.X)
+        sec, nanosec = cdr.split_stamp(stamp_ns)
+        encode = self._meas_writer.encode
+        payloads = [encode(sec, nanosec, v) for v in y]
+        payloads.append(self._imu_writer.encode(sec, nanosec, rate))
+        payloads.append(self._truth_writer.encode(sec, nanosec,
+                                                  matrix_to_quaternion(self.state.X)))
+        self._payloads = payloads
         self.measured = True
         self._progress()
         self._republish_measurements()
 
     def _republish_measurements(self) -> None:
-        for pub, msg in zip(self._pub_meas, self._msgs_meas):
-            pub.publish(msg)
-        self._pub_imu.publish(self._msg_imu)
-        self._pub_truth.publish(self._msg_truth)
+        for pub, payload in zip(self._pubs_out, self._payloads):
+            pub.publish(payload)
 
     # ------------------------------------------------------------------------ real time
+    def applied_command(self, now_ns: int) -> np.ndarray:
+        """Return the command to apply at now_ns: the held one, or zero once it is stale."""
+        stale = (self.command_timeout_ns > 0 and self._command_ns is not None
+                 and now_ns - self._command_ns > self.command_timeout_ns)
+        if stale != self._timed_out:
+            self._timed_out = stale
+            if stale:
+                self.get_logger().warning(
+                    f'plant: no command for more than {self.command_timeout_ns / 1e9:g} s '
+                    '(command_timeout); applying zero until a fresh command comes')
+            else:
+                self.get_logger().info('plant: fresh command again; applying it')
+        if stale:
+            self.timed_out_periods += 1
+            return np.zeros_like(self.command)
+        return self.command
+
     def _on_timer(self) -> None:
         now = self.get_clock().now()
         k = self.ticker.due(now.nanoseconds, self.k)
         while self.k < k:
-            self.state = self.plant.advance(self.state, self.command, self.steps.dt)
+            command = self.applied_command(now.nanoseconds)
+            self.state = self.plant.advance(self.state, command, self.steps.dt)
             self.k += 1
         if self.last_step is not None and self.k >= self.last_step:
             if not self.finished:
@@ -302,7 +331,8 @@ class PlantNode(LoopNode):
     def destroy_node(self) -> None:
         """Log the run statistics, then destroy the node."""
         if getattr(self, 'plant', None) is not None:
-            extra = (f', {self.ticker.missed} missed periods' if self.timing != LOCKSTEP
+            extra = (f', {self.ticker.missed} missed periods, {self.timed_out_periods} '
+                     'periods with a timed-out command' if self.timing != LOCKSTEP
                      else f', {self.watchdog_republished} watchdog re-publications')
             self.get_logger().info(f'plant: {self.k} steps{extra}')
         super().destroy_node()

@@ -32,10 +32,11 @@ re-publishes the cached command.  Real-time: a step runs as soon as a complete s
 watchdog timer (every control_period, at most every input_timeout / 5 or 10 ms) steps on
 the freshest valid inputs when a set does not complete and holds when an input is stale.
 Callbacks never raise: an error is counted, logged (throttled) and, in a step, turned into
-a safe hold.
+a safe hold.  The per-step messages come in raw and go out serialised (:mod:`.cdr`: no
+rclpy message objects on the per-step path); a malformed payload is a rejected input
+(reason ``malformed``).
 """
 
-import array
 import math
 import time
 from typing import Any, Optional, Sequence
@@ -52,7 +53,6 @@ from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64MultiArray
-from std_msgs.msg import MultiArrayDimension
 
 from .. import config
 from ..control.assumptions import check_assumption1
@@ -70,6 +70,7 @@ from ..control.regulator import RATE_KEY
 from ..control.regulator import safe_step
 from ..control.regulator import SampledRegulator
 from ..control.regulator import VELOCITY_KEY
+from . import cdr
 from .common import command_qos
 from .common import direction_topic
 from .common import LOCKSTEP
@@ -81,11 +82,8 @@ from .common import RealtimeTicker
 from .common import run_node
 from .common import runtime_parameter_check
 from .common import sensor_qos
-from .common import set_vector3
 from .common import stamp_to_ns
-from .common import stamped
 from .common import WORLD_FRAME
-from .common import write_stamp
 
 METRICS_LABEL = 'cost,rate_error_norm,command_norm'
 #: Regulator mode -> (command topic, message type).
@@ -174,18 +172,18 @@ class RegulatorNode(LoopNode):
         self._resync_votes = 0
 
         qos = sensor_qos(self.timing)
-        self._subs = [
-            self.create_subscription(Vector3Stamped, direction_topic('measurements', i),
-                                     lambda msg, i=i: self.on_direction(i, msg), qos)
-            for i in range(self.nu)]
-        self._subs.append(self.create_subscription(Imu, 'imu', self.on_imu, qos))
+        topics = {i: (Vector3Stamped, direction_topic('measurements', i), cdr.READ_VECTOR3)
+                  for i in range(self.nu)}
+        topics[_IMU] = (Imu, 'imu', cdr.READ_IMU_RATE)
         if self.feedforward:
-            self._subs.append(self.create_subscription(
-                Vector3Stamped, 'reference/velocity',
-                lambda msg: self.on_vector(_VEL, msg), qos))
-            self._subs.append(self.create_subscription(
-                Vector3Stamped, 'reference/acceleration',
-                lambda msg: self.on_vector(_ACC, msg), qos))
+            topics[_VEL] = (Vector3Stamped, 'reference/velocity', cdr.READ_VECTOR3)
+            topics[_ACC] = (Vector3Stamped, 'reference/acceleration', cdr.READ_VECTOR3)
+        self._subs = [
+            self.create_subscription(msg_type, topic,
+                                     lambda data, key=key, read=read: self.on_raw(key, data,
+                                                                                  read),
+                                     qos, raw=True)
+            for key, (msg_type, topic, read) in topics.items()]
         self._sub_of = dict(zip(self._keys, self._subs))
         topic, self._command_type = COMMAND_TOPICS[mode]
         self._pub_cmd = self.create_publisher(self._command_type, topic,
@@ -195,15 +193,10 @@ class RegulatorNode(LoopNode):
         self._pub_metrics = self.create_publisher(Float64MultiArray, 'regulator/metrics',
                                                   monitor_qos())
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', monitor_qos())
-        # Outgoing per-step messages, built once; one shared stamp (see common.stamped).
-        self._stamp = TimeMsg()
-        self._msg_cmd = stamped(self._command_type, frame or 'base_link', self._stamp)
-        self._msg_delta = Float64MultiArray()
-        m = cfg.internal_model.state_dim
-        self._msg_delta.layout.dim = [MultiArrayDimension(label='delta', size=m, stride=m)]
-        self._msg_metrics = Float64MultiArray()
-        self._msg_metrics.layout.dim = [MultiArrayDimension(label=METRICS_LABEL, size=3,
-                                                            stride=3)]
+        # Outgoing per-step messages: serialised into templates (see .cdr).
+        self._cmd_writer = cdr.command_writer(self._command_type, frame or 'base_link')
+        self._delta_writer = cdr.ArrayWriter('delta', cfg.internal_model.state_dim)
+        self._metrics_writer = cdr.ArrayWriter(METRICS_LABEL, 3)
         self.add_on_set_parameters_callback(
             runtime_parameter_check(self.SECTION, self._apply_parameters))
         steady = RclClock(clock_type=ClockType.STEADY_TIME)
@@ -285,24 +278,37 @@ class RegulatorNode(LoopNode):
 
     # ------------------------------------------------------------------------- inputs
     def on_direction(self, i: int, msg: Vector3Stamped) -> None:
-        """Take measurement direction i (never raises)."""
-        self._on_input(i, msg, 'vector')
+        """Take measurement direction i as a message object (never raises)."""
+        self._on_message(i, msg, msg.vector)
 
     def on_imu(self, msg: Imu) -> None:
-        """Take an Imu sample: its angular velocity (never raises)."""
-        self._on_input(_IMU, msg, 'angular_velocity')
+        """Take an Imu sample as a message object: its angular velocity (never raises)."""
+        self._on_message(_IMU, msg, msg.angular_velocity)
 
     def on_vector(self, key: str, msg: Vector3Stamped) -> None:
         """Take the reference velocity or acceleration (feedforward; never raises)."""
-        self._on_input(key, msg, 'vector')
+        self._on_message(key, msg, msg.vector)
 
-    def _on_input(self, key: Any, msg: Any, field: str) -> None:
+    def _on_message(self, key: Any, msg: Any, v: Any) -> None:
+        self.on_sample(key, stamp_to_ns(msg.header.stamp), msg.header.frame_id,
+                       [v.x, v.y, v.z])
+
+    def on_raw(self, key: Any, data: bytes, read: cdr.StampedReader) -> None:
+        """Take a serialised input (the subscriptions are raw; never raises)."""
+        try:
+            stamp_ns, frame_id, value = read(data)
+        except cdr.CdrError as err:
+            self.received += 1
+            self.gate.reject(key, 'malformed', str(err))
+            self._log_rejection()
+            return
+        self.on_sample(key, stamp_ns, frame_id, value)
+
+    def on_sample(self, key: Any, stamp_ns: int, frame_id: str, value: Sequence[float]
+                  ) -> None:
+        """Take one input sample (stamp in integer ns, its frame, 3 floats; never raises)."""
         try:
             self.received += 1
-            v = getattr(msg, field)
-            value = [v.x, v.y, v.z]
-            stamp_ns = stamp_to_ns(msg.header.stamp)
-            frame_id = msg.header.frame_id
             self._any_input = True
             if self.timing != LOCKSTEP:
                 now_ns = self.get_clock().now().nanoseconds
@@ -312,14 +318,14 @@ class RegulatorNode(LoopNode):
                 elif verdict.reason != 'duplicate':
                     self._log_rejection()
                 return
-            self._lockstep_input(key, msg.header.stamp, value, stamp_ns, frame_id)
+            self._lockstep_input(key, value, stamp_ns, frame_id)
         except Exception as err:  # noqa: B902 - a callback must never raise
             self._callback_error(f'input {key}', err)
 
-    def _lockstep_input(self, key: Any, stamp: TimeMsg, value: np.ndarray, stamp_ns: int,
+    def _lockstep_input(self, key: Any, value: Sequence[float], stamp_ns: int,
                         frame_id: str) -> None:
         """Sequence one lockstep input (docs/safety.md, 'Lockstep')."""
-        j = self.steps.step_of(stamp)
+        j = self.steps.step_of_ns(stamp_ns)
         if j is None:
             self.gate.reject(key, 'off_grid', f'stamp {stamp_ns / 1e9:.9f} s is not on the '
                              'step grid start_time + k control_period')
@@ -344,7 +350,7 @@ class RegulatorNode(LoopNode):
             self.gate.reject(key, reason, f'step {j} while step {expected} is expected')
             self._log_rejection()
             if key == _IMU and self._vote_resync(j):
-                self._lockstep_input(key, stamp, value, stamp_ns, frame_id)
+                self._lockstep_input(key, value, stamp_ns, frame_id)
             return
         if self._pending_step is None:
             self._pending_step = j
@@ -397,16 +403,15 @@ class RegulatorNode(LoopNode):
         The executor may run the deadline timer before message events that arrived earlier
         (e.g. after the process was descheduled); what is in the queue is not lost.
         """
-        fields = {_IMU: 'angular_velocity'}
         for key in self._keys:
             sub = self._sub_of.get(key)
             while self._pending_step is not None and key not in self._received \
                     and sub is not None:
                 with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, False)
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is None:
                     break
-                self._on_input(key, taken[0], fields.get(key, 'vector'))
+                sub.callback(taken[0])
 
     def _decide(self) -> None:
         """Decide the pending lockstep step (complete set or deadline)."""
@@ -516,21 +521,18 @@ class RegulatorNode(LoopNode):
         # safe_step's command is finite and within command_limit (its contract, tested).
         self.last_command = command
         c = command.tolist()
-        msg = self._cached_command = self._msg_cmd
-        write_stamp(self._stamp, now_ns)
-        set_vector3(msg.wrench.torque if self.mode == 'backstepping' else msg.twist.angular, c)
-        self._pub_cmd.publish(msg)
+        sec, nanosec = cdr.split_stamp(now_ns)
+        payload = self._cached_command = self._cmd_writer.encode(sec, nanosec, c)
+        self._pub_cmd.publish(payload)
         if self._pub_delta is not None:
-            dim = self._msg_delta.layout.dim[0]
-            if dim.size != delta.size:
-                dim.size = dim.stride = delta.size
-            self._msg_delta.data = array.array('d', delta.tobytes())
-            self._pub_delta.publish(self._msg_delta)
+            if self._delta_writer.n != delta.size:
+                self._delta_writer = cdr.ArrayWriter('delta', delta.size)
+            self._pub_delta.publish(self._delta_writer.encode_bytes(
+                delta.astype('<f8', copy=False).tobytes()))
         rate_err = (math.hypot(*info.rate_error.tolist()) if info.rate_error is not None
                     else float('nan'))
-        self._msg_metrics.data = array.array('d', (float(info.cost), rate_err,
-                                                   math.hypot(*c)))
-        self._pub_metrics.publish(self._msg_metrics)
+        self._pub_metrics.publish(self._metrics_writer.encode(
+            (float(info.cost), rate_err, math.hypot(*c))))
         if self._next_diag_ns is None or now_ns >= self._next_diag_ns:
             self._next_diag_ns = now_ns + self._diag_period_ns
             self.publish_diagnostics(ns_to_stamp(now_ns))

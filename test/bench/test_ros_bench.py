@@ -27,7 +27,7 @@ def _bench_module(name: str):
 
 
 def _run(kind: str) -> tuple[dict, dict, int]:
-    """Run `kind` ('loop' or 'floor') for STEPS steps; return counts, graph and steps."""
+    """Run `kind` ('loop', 'floor', 'serialized_floor') STEPS steps; return counts, graph."""
     lockstep = _bench_module('bench_ros_lockstep')
     pingpong = _bench_module('ros_pingpong')
     with lockstep.session(kind, 'events', DOMAIN, steps=STEPS) as s:
@@ -43,10 +43,11 @@ def _run(kind: str) -> tuple[dict, dict, int]:
 def test_pingpong_sends_the_loops_messages_per_step():
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     loop_counts, loop_graph, loop_steps = _run('loop')
-    floor_counts, floor_graph, floor_steps = _run('floor')
-    assert loop_steps == floor_steps == STEPS
-    assert floor_graph == loop_graph
-    assert floor_counts == loop_counts
+    for floor in ('floor', 'serialized_floor'):
+        floor_counts, floor_graph, floor_steps = _run(floor)
+        assert loop_steps == floor_steps == STEPS
+        assert floor_graph == loop_graph
+        assert floor_counts == loop_counts
     per_step = {key: n for key, n in loop_counts.items() if n == STEPS + 1}
     assert len(per_step) == 13, sorted(loop_counts.items())
     assert loop_counts['regulator:/diagnostics'] == 3        # steps 0, 100, 200
@@ -80,12 +81,18 @@ def test_realtime_pingpong_has_the_loops_graph():
         for node in nodes:
             node.destroy_node()
         shape = pingpong.LoopShape()
-        nodes = [pingpong.RealtimePingSource('exosystem', shape, 0.001, context=context),
-                 pingpong.RealtimePingSource('plant', shape, 0.001, context=context),
-                 pingpong.RealtimePingRegulator(shape, context=context)]
-        floor = pingpong.graph_signature(nodes)
+        floors = []
+        for serialized in (False, True):
+            wire = {'context': context, 'serialized': serialized}
+            nodes = [pingpong.RealtimePingSource('exosystem', shape, 0.001, **wire),
+                     pingpong.RealtimePingSource('plant', shape, 0.001, **wire),
+                     pingpong.RealtimePingRegulator(shape, **wire)]
+            floors.append(pingpong.graph_signature(nodes))
+            for node in nodes:
+                node.destroy_node()
+            nodes = []
     finally:
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
-    assert floor == loop
+    assert floors == [loop, loop]

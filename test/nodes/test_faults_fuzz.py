@@ -17,6 +17,7 @@ from hypothesis import given, HealthCheck, settings
 from hypothesis import strategies as st
 import numpy as np
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 
 from lie_regulator_ros.nodes.common import ns_to_stamp, vector3
@@ -93,7 +94,9 @@ def _feed(node, event, stamp_of):
 
 def _capture(node):
     published = []
-    node._pub_cmd.publish = published.append
+    # The node publishes serialised messages: keep them as message objects.
+    node._pub_cmd.publish = lambda data: published.append(
+        deserialize_message(data, node._pub_cmd.msg_type))
     return published
 
 

@@ -19,7 +19,8 @@ from rclpy.parameter import Parameter
 
 from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.config import load_scenario
-from lie_regulator_ros.nodes.common import make_executor, stamp_to_ns, vector3
+from lie_regulator_ros.nodes import cdr
+from lie_regulator_ros.nodes.common import make_executor, stamp_to_ns
 from lie_regulator_ros.nodes.demo import message_info_compat
 from lie_regulator_ros.nodes.exosystem_node import ExosystemNode
 from lie_regulator_ros.nodes.fault_injector import PublisherFaults, run_lockstep_with_faults
@@ -120,12 +121,13 @@ def test_realtime_stale_input_gives_the_safe_command_within_a_period(ros_context
     faults = PublisherFaults(plant, drop_when=lambda seq, ch: blackout['on'])
     sent = []                       # (stamp ns, command) of every command published
     publish = reg._pub_cmd.publish
-    reg._pub_cmd.publish = lambda m: (sent.append((stamp_to_ns(m.header.stamp),
-                                                   vector3(m.wrench.torque))), publish(m))
+    reg._pub_cmd.publish = lambda m: (sent.append((cdr.READ_TORQUE(m)[0],
+                                                   np.array(cdr.READ_TORQUE(m)[2]))),
+                                      publish(m))
     last_valid = []
     imu_publish = plant._pub_imu.publish
     plant._pub_imu.publish = lambda m: (
-        None if blackout['on'] else last_valid.append(stamp_to_ns(m.header.stamp)),
+        None if blackout['on'] else last_valid.append(cdr.READ_IMU_RATE(m)[0]),
         imu_publish(m))
     executor = make_executor(ros_context)
     for node in nodes:

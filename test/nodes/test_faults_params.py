@@ -13,11 +13,13 @@ import sys
 import time
 
 from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 
 from lie_regulator_ros.nodes.common import make_executor, NodeConfigError
@@ -123,7 +125,7 @@ def _feed_step(node, k, y, rate):
 def test_good_runtime_change_takes_effect_at_the_next_step(ros_context):
     node = RegulatorNode(context=ros_context, cli_args=ARGS)
     sent = []
-    node._pub_cmd.publish = sent.append
+    node._pub_cmd.publish = lambda data: sent.append(deserialize_message(data, WrenchStamped))
     try:
         y = [(0.0, 1.0, 0.0), (-1.0, 0.0, 0.0)]           # 90 deg off: a large torque
         _feed_step(node, 0, y, (0.5, 0.0, 0.0))

@@ -20,6 +20,7 @@ from lie_regulator_ros import config
 from lie_regulator_ros.control import so3 as so3_laws
 from lie_regulator_ros.control.regulator import feedforward_law, SampledRegulator
 from lie_regulator_ros.control.theorem1 import Gains
+from lie_regulator_ros.nodes import cdr
 from lie_regulator_ros.nodes import demo
 from lie_regulator_ros.nodes.exosystem_node import ExosystemNode
 from lie_regulator_ros.nodes.plant_node import PlantNode
@@ -156,8 +157,8 @@ def test_watchdog_recovers_lost_messages(ros_context, executor):
             publish(msg)
         pub.publish = wrapper
 
-    dropping(reg._pub_cmd, lambda m: reg.steps.step_of(m.header.stamp), 3)
-    dropping(plant._pub_clock, lambda m: plant.steps.step_of(m.clock), 7)
+    dropping(reg._pub_cmd, lambda m: reg.steps.step_of_ns(cdr.READ_TORQUE(m)[0]), 3)
+    dropping(plant._pub_clock, lambda m: plant.steps.step_of_ns(cdr.read_clock(m)), 7)
     for node in nodes:
         executor.add_node(node)
     try:

@@ -121,3 +121,36 @@ def test_stale_inputs_hold_from_the_timer(regulator):
     regulator.on_timer()
     assert regulator.steps_done == 1 and regulator.run_state == 'SAFE_HOLD'
     assert regulator.hold_reason == 'stale'
+
+
+@pytest.mark.parametrize('timeout', [0.1, 0.0])
+def test_realtime_plant_applies_zero_after_the_command_timeout(ros_context, timeout):
+    """A command older than command_timeout is no longer applied (0: hold it forever)."""
+    from geometry_msgs.msg import WrenchStamped
+
+    from lie_regulator_ros.nodes import cdr
+    from lie_regulator_ros.nodes.plant_node import PlantNode
+
+    plant = PlantNode(context=ros_context,
+                      cli_args=['--ros-args', '--params-file', str(BACKSTEPPING)],
+                      parameter_overrides=[Parameter('timing', value='realtime'),
+                                           Parameter('command_timeout', value=timeout)])
+    plant._timer.cancel()
+    writer = cdr.command_writer(WrenchStamped, 'base_link')
+    try:
+        t0 = 5_000_000_000
+        assert plant.applied_command(t0).tolist() == [0.0, 0.0, 0.0]   # none yet
+        plant._on_command(writer.encode(*cdr.split_stamp(t0), (0.1, -0.2, 0.3)))
+        assert plant.applied_command(t0 + 50_000_000).tolist() == [0.1, -0.2, 0.3]
+        plant._on_command(writer.encode(*cdr.split_stamp(t0 - 1), (9.0, 9.0, 9.0)))
+        assert plant.applied_command(t0 + 60_000_000).tolist() == [0.1, -0.2, 0.3]  # older
+        late = plant.applied_command(t0 + 150_000_000).tolist()
+        if timeout > 0.0:
+            assert late == [0.0, 0.0, 0.0] and plant.timed_out_periods == 1
+        else:
+            assert late == [0.1, -0.2, 0.3] and plant.timed_out_periods == 0
+        t1 = t0 + 160_000_000
+        plant._on_command(writer.encode(*cdr.split_stamp(t1), (0.0, 0.5, 0.0)))
+        assert plant.applied_command(t1 + 1_000_000).tolist() == [0.0, 0.5, 0.0]
+    finally:
+        plant.destroy_node()

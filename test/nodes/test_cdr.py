@@ -1,0 +1,211 @@
+"""The loop's CDR writers and readers against rclpy's own (de)serialisation."""
+
+import math
+import struct
+
+from geometry_msgs.msg import QuaternionStamped
+from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import WrenchStamped
+from hypothesis import given, settings
+from hypothesis import strategies as st
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import MultiArrayDimension
+
+from lie_regulator_ros.nodes import cdr
+
+FRAMES = st.text(st.characters(blacklist_categories=('Cs',), blacklist_characters='\x00'),
+                 max_size=12)
+SECS = st.integers(-2**31, 2**31 - 1)
+NSECS = st.integers(0, 2**32 - 1)
+FLOATS = st.floats(allow_nan=False, width=64)
+VEC3 = st.tuples(FLOATS, FLOATS, FLOATS)
+
+
+def _header(msg, frame, sec, nsec):
+    msg.header.frame_id = frame
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
+    return msg
+
+
+def _set(target, names, values):
+    for name, value in zip(names, values):
+        setattr(target, name, value)
+
+
+@settings(max_examples=200, deadline=None)
+@given(frame=FRAMES, sec=SECS, nsec=NSECS, v=VEC3, q=st.tuples(FLOATS, FLOATS, FLOATS, FLOATS))
+def test_writers_give_what_rclpy_deserialises(frame, sec, nsec, v, q):
+    ref = _header(Vector3Stamped(), frame, sec, nsec)
+    _set(ref.vector, 'xyz', v)
+    data = cdr.vector3_writer(frame).encode(sec, nsec, v)
+    assert deserialize_message(data, Vector3Stamped) == ref
+    assert len(data) == len(serialize_message(ref))
+
+    ref = _header(QuaternionStamped(), frame, sec, nsec)
+    _set(ref.quaternion, 'xyzw', q)
+    data = cdr.quaternion_writer(frame).encode(sec, nsec, q)
+    assert deserialize_message(data, QuaternionStamped) == ref
+
+    for msg_type, part in ((WrenchStamped, 'wrench.torque'), (TwistStamped, 'twist.angular')):
+        ref = _header(msg_type(), frame, sec, nsec)
+        outer, inner = part.split('.')
+        _set(getattr(getattr(ref, outer), inner), 'xyz', v)
+        data = cdr.command_writer(msg_type, frame).encode(sec, nsec, v)
+        assert deserialize_message(data, msg_type) == ref
+
+    ref = _header(Imu(), frame, sec, nsec)
+    _set(ref.angular_velocity, 'xyz', v)
+    ref.orientation_covariance[0] = -1.0
+    ref.linear_acceleration_covariance[0] = -1.0
+    for j in (0, 4, 8):
+        ref.angular_velocity_covariance[j] = 0.25
+    data = cdr.imu_rate_writer(frame, 0.25).encode(sec, nsec, v)
+    assert deserialize_message(data, Imu) == ref
+    assert len(data) == len(serialize_message(ref))
+
+
+@settings(max_examples=200, deadline=None)
+@given(frame=FRAMES, sec=SECS, nsec=NSECS, v=VEC3, other=VEC3)
+def test_readers_read_rclpy_serialised_messages(frame, sec, nsec, v, other):
+    ns = sec * 1_000_000_000 + nsec
+    msg = _header(Vector3Stamped(), frame, sec, nsec)
+    _set(msg.vector, 'xyz', v)
+    assert cdr.READ_VECTOR3(serialize_message(msg)) == (ns, frame, v)
+
+    msg = _header(Imu(), frame, sec, nsec)
+    _set(msg.angular_velocity, 'xyz', v)
+    _set(msg.linear_acceleration, 'xyz', other)
+    msg.orientation.w = 0.5
+    assert cdr.READ_IMU_RATE(serialize_message(msg)) == (ns, frame, v)
+
+    msg = _header(WrenchStamped(), frame, sec, nsec)
+    _set(msg.wrench.torque, 'xyz', v)
+    _set(msg.wrench.force, 'xyz', other)
+    assert cdr.READ_TORQUE(serialize_message(msg)) == (ns, frame, v)
+
+    msg = _header(TwistStamped(), frame, sec, nsec)
+    _set(msg.twist.angular, 'xyz', v)
+    _set(msg.twist.linear, 'xyz', other)
+    assert cdr.READ_BODY_RATE(serialize_message(msg)) == (ns, frame, v)
+
+    clock = Clock()
+    clock.clock.sec, clock.clock.nanosec = sec, nsec
+    assert cdr.read_clock(serialize_message(clock)) == ns
+    assert deserialize_message(cdr.ClockWriter().encode(sec, nsec), Clock) == clock
+
+
+def test_non_finite_values_pass_bit_exact():
+    data = cdr.vector3_writer('base_link').encode(1, 2, (math.nan, math.inf, -0.0))
+    _, _, (x, y, z) = cdr.READ_VECTOR3(data)
+    assert math.isnan(x) and y == math.inf and math.copysign(1.0, z) < 0.0
+
+
+@settings(max_examples=50, deadline=None)
+@given(label=FRAMES, values=st.lists(FLOATS, min_size=0, max_size=20))
+def test_array_writer(label, values):
+    writer = cdr.ArrayWriter(label, len(values))
+    ref = Float64MultiArray()
+    ref.layout.dim = [MultiArrayDimension(label=label, size=len(values), stride=len(values))]
+    ref.data = values
+    assert deserialize_message(writer.encode(values), Float64MultiArray) == ref
+    raw = struct.pack(f'<{len(values)}d', *values)
+    assert deserialize_message(writer.encode_bytes(raw), Float64MultiArray) == ref
+    with pytest.raises(ValueError, match='float64'):
+        writer.encode_bytes(raw + b'\x00' * 8)
+
+
+def test_big_endian_payload_is_read():
+    frame = b'base_link\x00'
+    body = struct.pack('>iII', 3, 4, len(frame)) + frame
+    body += bytes(-len(body) % 8) + struct.pack('>3d', 0.5, -1.0, 2.0)
+    expected = (3_000_000_004, 'base_link', (0.5, -1.0, 2.0))
+    assert cdr.READ_VECTOR3(b'\x00\x00\x00\x00' + body) == expected
+
+
+def test_truncated_payloads_raise_cdr_error_naming_the_type():
+    data = cdr.imu_rate_writer('base_link', 0.0).encode(1, 2, (0.1, 0.2, 0.3))
+    for n in range(len(data)):
+        with pytest.raises(cdr.CdrError, match='sensor_msgs/Imu'):
+            cdr.READ_IMU_RATE(data[:n])
+    with pytest.raises(cdr.CdrError, match='rosgraph_msgs/Clock'):
+        cdr.read_clock(b'\x00\x01\x00\x00\x01')
+
+
+def test_bad_frame_id_raises():
+    data = bytearray(cdr.vector3_writer('world').encode(1, 2, (1.0, 0.0, 0.0)))
+    data[16 + 5] = 0x41                     # the NUL terminator of 'world'
+    with pytest.raises(cdr.CdrError, match='NUL-terminated'):
+        cdr.READ_VECTOR3(bytes(data))
+    data = bytearray(cdr.vector3_writer('world').encode(1, 2, (1.0, 0.0, 0.0)))
+    data[16] = 0xff
+    with pytest.raises(cdr.CdrError, match='UTF-8'):
+        cdr.READ_VECTOR3(bytes(data))
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.binary(max_size=400))
+def test_arbitrary_bytes_give_a_sample_or_cdr_error(data):
+    for reader in (cdr.READ_VECTOR3, cdr.READ_IMU_RATE, cdr.READ_TORQUE, cdr.READ_BODY_RATE):
+        try:
+            stamp, frame, values = reader(data)
+        except cdr.CdrError:
+            continue
+        assert isinstance(stamp, int) and isinstance(frame, str) and len(values) == 3
+    try:
+        assert isinstance(cdr.read_clock(data), int)
+    except cdr.CdrError:
+        pass
+
+
+def test_command_writer_refuses_other_types():
+    with pytest.raises(ValueError, match='WrenchStamped or TwistStamped'):
+        cdr.command_writer(Vector3Stamped, 'base_link')
+
+
+def test_nodes_drop_malformed_payloads_over_ros(ros_context, executor):
+    """Garbage on the regulator's and the plant's raw inputs: counted, no callback error."""
+    import time
+
+    from rclpy.node import Node
+
+    from lie_regulator_ros.nodes.common import lockstep_qos
+    from lie_regulator_ros.nodes.plant_node import PlantNode
+    from lie_regulator_ros.nodes.regulator_node import RegulatorNode
+
+    from .conftest import BACKSTEPPING
+
+    args = ['--ros-args', '--params-file', str(BACKSTEPPING)]
+    reg = RegulatorNode(context=ros_context, cli_args=args)
+    plant = PlantNode(context=ros_context, cli_args=args, autostart=False)
+    source = Node('garbage', context=ros_context)
+    pubs = [source.create_publisher(Imu, 'imu', lockstep_qos()),
+            source.create_publisher(Vector3Stamped, 'measurements/direction_0', lockstep_qos()),
+            source.create_publisher(WrenchStamped, 'command/torque', lockstep_qos()),
+            source.create_publisher(Vector3Stamped, 'reference/direction_1', lockstep_qos())]
+    for node in (reg, plant, source):
+        executor.add_node(node)
+    try:
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and any(p.get_subscription_count() == 0
+                                                  for p in pubs):
+            executor.spin_once(timeout_sec=0.05)
+        for payload in (b'', b'\x00\x01\x00\x00', b'\x00\x01\x00\x00' + bytes(12),
+                        b'\x00\x01\x00\x00\xff\xff\xff\xff' * 4):
+            for pub in pubs:
+                pub.publish(payload)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and (reg.gate.counts['malformed'] < 8
+                                               or plant.malformed < 8):
+            executor.spin_once(timeout_sec=0.05)
+        assert reg.gate.counts['malformed'] == 8 and plant.malformed == 8
+        assert reg.callback_errors == 0 and reg.steps_done == 0
+        assert 'sensor_msgs/Imu' in reg.gate.last_rejection or \
+            'geometry_msgs/Vector3Stamped' in reg.gate.last_rejection
+    finally:
+        for node in (source, plant, reg):
+            node.destroy_node()
