@@ -15,6 +15,14 @@ ROS-free (pure Python + ``mcap``). The MCAP file is what rosbag2 Jazzy's
 * chunked and compressed (zstd by default), message/chunk/metadata indexes and a summary at
   close.
 
+Per message, :class:`_ChunkAppender` packs the Message record header and queues the
+record; queued records go into mcap's open chunk in one write, with the chunk index and
+statistics kept as ``Writer.add_message`` keeps them (that call costs about 15 Python calls
+per message, the recorder's largest cost); the file is byte-identical to one written
+through ``add_message`` (test/bag/test_writer.py).  It uses the internals of mcap 1.6 (pinned in
+requirements.txt) and is checked when the writer opens: with another mcap layout the
+writer uses ``add_message``.
+
 Crash safety: a chunk is closed and written to the OS (no fsync) when it exceeds
 ``chunk_size`` bytes or when ``flush_period`` seconds have passed since the last flush, so
 after ``kill -9`` every message older than about ``flush_period`` is in the file;
@@ -22,8 +30,10 @@ after ``kill -9`` every message older than about ``flush_period`` is in the file
 """
 
 from importlib import metadata as importlib_metadata
+import io
 import os
 from pathlib import Path
+import struct
 import threading
 import time
 from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Union
@@ -38,6 +48,7 @@ from lie_regulator_ros.bag.metadata import TopicInfo
 from lie_regulator_ros.bag.metadata import write_metadata_file
 from lie_regulator_ros.bag.msgdefs import get_message_definition
 from lie_regulator_ros.bag.msgdefs import MessageDefinition
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType
 from mcap.writer import IndexType
 from mcap.writer import Writer as McapWriter
@@ -50,6 +61,108 @@ MIN_CHUNK_SIZE = 1024
 FLUSH_CHECK_EVERY = 32
 MAX_CHUNK_SIZE = 64 * 1024 * 1024
 PathLike = Union[str, os.PathLike]
+#: MCAP Message record header: opcode 0x05, record length, channel_id, sequence, log_time,
+#: publish_time (the spec's field order, little-endian).
+_MESSAGE_HEADER = struct.Struct('<BQHIQQ')
+_MESSAGE_OPCODE = 0x05
+_MESSAGE_FIXED = 22          # bytes of the record after its length field, without the data
+
+
+class _ChunkAppender:
+    """
+    Append Message records to an mcap ``Writer``'s open chunk without ``add_message``.
+
+    Per message: one pack of the record header and two list appends.  The pending records
+    go into mcap's chunk buffer in one write by :meth:`sync`, which also does what
+    ``Writer.add_message`` and ``ChunkBuilder.add_message`` of mcap 1.6 do per message
+    (message index entries (log_time, offset), the chunk's and the file's start and end
+    times, the counts).  The owner calls :meth:`sync` before any other call on the mcap
+    writer; a chunk that exceeds chunk_size is synced and finalised by the writer's own code
+    at the same message as ``add_message`` would, so the file is the same byte for byte.
+    :meth:`attach` returns None when the writer's internals are not the expected ones.
+    """
+
+    def __init__(self, writer: McapWriter, chunk_size: int) -> None:
+        self._builder = writer._Writer__chunk_builder
+        self._stats = writer._Writer__statistics
+        self._finalize = writer._Writer__maybe_finalize_chunk
+        self._chunk_size = chunk_size
+        self._parts: list = []          # record headers and data, in order
+        self._index: list = []          # (channel_id, log_time, offset in the chunk)
+        self._end = 0                   # chunk offset after the pending records
+
+    @classmethod
+    def attach(cls, writer: McapWriter, chunk_size: int) -> Optional['_ChunkAppender']:
+        """Return an appender for `writer`, or None if mcap's internals differ."""
+        try:
+            appender = cls(writer, chunk_size)
+            builder, stats = appender._builder, appender._stats
+            ok = (callable(appender._finalize)
+                  and isinstance(builder.record_writer._buffer, io.BytesIO)
+                  and isinstance(builder.message_indices, dict)
+                  and all(isinstance(getattr(builder, name), int) for name in (
+                      'num_messages', 'message_start_time', 'message_end_time'))
+                  and all(isinstance(getattr(stats, name), int) for name in (
+                      'message_count', 'message_start_time', 'message_end_time'))
+                  and isinstance(stats.channel_message_counts, dict))
+        except AttributeError:
+            return None
+        return appender if ok else None
+
+    def append(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+               sequence: int) -> None:
+        """Append one message (as ``Writer.add_message(channel_id, log_time, ...)``)."""
+        index = self._index
+        if not index:
+            self._end = self._builder.record_writer._buffer.tell()
+        offset = self._end
+        size = len(data)
+        self._end = end = offset + _MESSAGE_FIXED + 9 + size
+        self._parts += (_MESSAGE_HEADER.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + size,
+                                             channel_id, sequence, log_time, publish_time),
+                        data)
+        index.append((channel_id, log_time, offset))
+        if end > self._chunk_size:
+            self.sync()
+            self._finalize()
+
+    def sync(self) -> None:
+        """Move the pending records into mcap's chunk, with their index and statistics."""
+        pending = self._index
+        if not pending:
+            return
+        builder, stats = self._builder, self._stats
+        builder.record_writer._buffer.write(b''.join(self._parts))
+        self._parts, self._index = [], []
+        indices, counts = builder.message_indices, stats.channel_message_counts
+        start, end = builder.message_start_time, builder.message_end_time
+        s_start, s_end = stats.message_start_time, stats.message_end_time
+        if builder.num_messages == 0:
+            start = pending[0][1]
+        if stats.message_count == 0:
+            s_start = pending[0][1]
+        for channel_id, log_time, offset in pending:
+            if log_time < start:
+                start = log_time
+            if log_time > end:
+                end = log_time
+            if log_time < s_start:
+                s_start = log_time
+            if log_time > s_end:
+                s_end = log_time
+            entry = indices.get(channel_id)
+            if not entry:
+                entry = indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            entry.records.append((log_time, offset))
+            counts[channel_id] += 1
+        builder.message_start_time, builder.message_end_time = start, end
+        builder.num_messages += len(pending)
+        stats.message_start_time, stats.message_end_time = s_start, s_end
+        stats.message_count += len(pending)
+
+
+def _no_op() -> None:
+    """Do nothing (the mcap writer's own add_message needs no sync)."""
 
 
 def _version(dist: str) -> str:
@@ -83,7 +196,7 @@ class BagWriter:
                  flush_period: float = 1.0, custom_data: Optional[Mapping[str, str]] = None,
                  ros_distro: Optional[str] = None,
                  definitions: Optional[Callable[[str], MessageDefinition]] = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, fast_path: bool = True) -> None:
         """
         Create the bag directory and the MCAP file and write the header.
 
@@ -98,6 +211,8 @@ class BagWriter:
         :param ros_distro: ``ros_distro`` of the metadata (default ``$ROS_DISTRO`` or jazzy).
         :param definitions: type name -> :class:`MessageDefinition` (default: installed files).
         :param clock: monotonic time source in seconds, for the flush period.
+        :param fast_path: append messages with :class:`_ChunkAppender` (False: mcap's
+            ``add_message``; the file is the same).
         :raises ValueError: for an out-of-range ``chunk_size``/``flush_period`` or unknown
             ``compression``.
         :raises FileExistsError: if the bag already exists.
@@ -129,11 +244,16 @@ class BagWriter:
             index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
             use_chunking=True, use_statistics=True, use_summary_offsets=True)
         self._mcap.start(profile=PROFILE, library=LIBRARY)
-        self._add_message = self._mcap.add_message
+        appender = _ChunkAppender.attach(self._mcap, self.chunk_size) if fast_path else None
+        self._add_message = appender.append if appender is not None else self._mcap.add_message
+        #: Called before any other call on the mcap writer (queued records first).
+        self._sync: Callable[[], None] = appender.sync if appender is not None else _no_op
+        self._stats = appender._stats if appender is not None else None
+        self.fast_path = appender is not None
         self._schemas: Dict[str, int] = {}
         self._channels: Dict[str, int] = {}
         self._topics: Dict[str, TopicInfo] = {}
-        self._counts: Dict[str, int] = {}
+        self._counts: Dict[str, int] = {}       # without the fast path (mcap's own counts)
         self._file = FileInfo(path=self.mcap_name)
         self._meta = BagMetadata(
             relative_file_paths=[self.mcap_name], files=[self._file],
@@ -167,6 +287,7 @@ class BagWriter:
             self._check_open()
             if name in self._channels:
                 return self._channels[name]
+            self._sync()
             schema_id = self._schemas.get(type_name)
             if schema_id is None:
                 definition = definition or self._definitions(type_name)
@@ -218,15 +339,39 @@ class BagWriter:
                 self._check_open()
             self._add_message(self._channels[topic], log_time, data, publish_time,
                               int(sequence))
+            self._count_message(topic, log_time)
+
+    def channel_writer(self, topic: str) -> Callable[[bytes, int], None]:
+        """
+        Return ``write(data, time_ns)`` for one registered topic (log = publish time).
+
+        The lean form of :meth:`write` for a caller that already has CDR bytes and an int
+        time (the recorder's publisher taps): no argument normalisation, the channel bound.
+        """
+        channel_id = self._channels[topic]
+        lock, append, count = self._lock, self._add_message, self._count_message
+
+        def write(data: bytes, time_ns: int) -> None:
+            with lock:
+                if self._closed:
+                    self._check_open()
+                append(channel_id, time_ns, data, time_ns, 0)
+                count(topic, time_ns)
+
+        return write
+
+    def _count_message(self, topic: str, log_time: int) -> None:
+        """Count one message (mcap keeps the counts on the fast path); check the flush."""
+        self._count += 1
+        if self._stats is None:
             self._counts[topic] += 1
-            self._count += 1
             if log_time < self._start:
                 self._start = log_time
             if log_time > self._end:
                 self._end = log_time
-            if not self._count % FLUSH_CHECK_EVERY and \
-                    self._clock() - self._last_flush >= self.flush_period:
-                self._flush_locked()
+        if not self._count % FLUSH_CHECK_EVERY and \
+                self._clock() - self._last_flush >= self.flush_period:
+            self._flush_locked()
 
     def maybe_flush(self) -> bool:
         """Flush if ``flush_period`` has elapsed since the last flush; returns True if it did."""
@@ -243,6 +388,7 @@ class BagWriter:
                 self._flush_locked()
 
     def _flush_locked(self) -> None:
+        self._sync()
         self._mcap.flush()
         self._last_flush = self._clock()
 
@@ -260,16 +406,24 @@ class BagWriter:
     def topic_counts(self) -> Dict[str, int]:
         """Return messages written per topic."""
         with self._lock:
-            return dict(self._counts)
+            if self._stats is None:
+                return dict(self._counts)
+            self._sync()
+            counts = self._stats.channel_message_counts
+            return {name: counts.get(cid, 0) for name, cid in self._channels.items()}
 
     def metadata(self) -> BagMetadata:
         """Return the bag metadata as of now (``bag_size`` = current MCAP file size)."""
         with self._lock:
             meta = self._meta
             meta.message_count = self._count
+            counts = self.topic_counts()
             for name, topic in self._topics.items():
-                topic.message_count = self._counts[name]
+                topic.message_count = counts[name]
             meta.topics = list(self._topics.values())
+            if self._stats is not None and self._count:
+                self._start = self._stats.message_start_time
+                self._end = self._stats.message_end_time
             if self._count:
                 meta.starting_time = self._start
                 meta.duration = self._end - self._start
@@ -283,6 +437,7 @@ class BagWriter:
             return meta
 
     def _write_metadata_record(self) -> None:
+        self._sync()
         self._mcap.add_metadata('rosbag2', {'serialized_metadata': self.metadata().serialize()})
 
     def _check_open(self) -> None:
@@ -299,6 +454,7 @@ class BagWriter:
             if self._closed:
                 return self.metadata()
             try:
+                self._sync()
                 self._mcap.flush()
                 self._write_metadata_record()
                 self._mcap.finish()

@@ -336,3 +336,39 @@ def test_any_truncation_reads_a_prefix(tmp_path):
         if cut % 3 == 0:
             assert recover_bag(target).metadata.message_count == count
     assert previous > 100
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'none'])
+def test_fast_append_path_writes_the_same_file_as_mcap_add_message(tmp_path, compression):
+    """_ChunkAppender (the recorder's path) = mcap's Writer.add_message, byte for byte."""
+    import random
+
+    rng = random.Random(7)
+    messages = []
+    for k in range(3000):
+        topic = rng.choice(['/a', '/b', '/c'])
+        log_time = 10**9 + k * 1000 + rng.randint(-5000, 5000)   # not always in order
+        data = bytes(rng.randrange(256) for _ in range(rng.randint(0, 300)))
+        messages.append((topic, data, log_time, log_time - rng.randint(0, 50), k % 7))
+    files = []
+    for fast in (True, False):
+        bag = tmp_path / f'bag_{fast}'
+        ticks = iter(range(10**6))
+        writer = BagWriter(bag, chunk_size=4096, compression=compression,
+                           clock=lambda: float(next(ticks)), flush_period=1e9,
+                           fast_path=fast, mcap_name='run.mcap')
+        assert writer.fast_path is fast
+        for name in ('/a', '/b', '/c'):
+            writer.add_topic(name, 'std_msgs/msg/String', type_description_hash=HASH)
+        for topic, data, log_time, publish_time, seq in messages:
+            writer.write(topic, data, log_time, publish_time, seq)
+        writer.flush()                     # a flush in the middle of the run
+        for topic, data, log_time, publish_time, seq in messages[:100]:
+            writer.write(topic, data, log_time + 10**8, publish_time, seq)
+        writer.close()
+        files.append((bag / writer.mcap_name).read_bytes())
+    assert files[0] == files[1]
+    with open(tmp_path / 'bag_True' / 'run.mcap', 'rb') as stream:
+        read = [(c.topic, m.data, m.log_time) for _, c, m in make_reader(stream).iter_messages(
+            log_time_order=False)]
+    assert len(read) == 3100 and read[:3000] == [(t, d, lt) for t, d, lt, _, _ in messages]
