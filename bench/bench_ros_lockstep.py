@@ -147,7 +147,8 @@ def session(kind: str, executor_kind: str, domain: int, record: bool = False,
             recorder = NullRecorder(nodes, context=context)
         elif record:
             from lie_regulator_ros.nodes.recorder_node import Recorder
-            recorder = Recorder(bag_path=bag_dir, context=context)
+            recorder = Recorder(bag_path=bag_dir, context=context,
+                                tap=nodes if record == 'tap' else ())
         executor = ros_pingpong.make_executor(context, executor_kind)
         for node in nodes + ([recorder] if recorder is not None else []):
             executor.add_node(node)
@@ -155,7 +156,7 @@ def session(kind: str, executor_kind: str, domain: int, record: bool = False,
             ros_pingpong.IGNORED_TOPICS)
 
         def ready() -> bool:
-            if recorder is not None and not published <= set(recorder.subscribed_topics):
+            if recorder is not None and not published <= set(recorder.recorded_topics):
                 return False
             return (ros_pingpong.publishers_matched(nodes)
                     and ros_pingpong.subscriptions_matched(nodes))
@@ -195,7 +196,7 @@ class NullRecorder:
             for pub in n.publishers:
                 if pub.topic_name not in ros_pingpong.IGNORED_TOPICS:
                     topics[pub.topic_name] = pub.msg_type
-        node.subscribed_topics = []
+        node.subscribed_topics = node.recorded_topics = []
         for name, msg_type in sorted(topics.items()):
             offers = qos_mod.profiles_from_endpoints(node.get_publishers_info_by_topic(name))
             request = qos_mod.adapt_request_to_offers(offers, depth=None)
@@ -296,14 +297,18 @@ def recorder_child(warmup_s: float, window_s: float, reps: int) -> dict:
     runs = []
     with tempfile.TemporaryDirectory(prefix='bench_ros_rec_') as tmp:
         for rep in range(reps):
-            for record in ((True, False) if rep % 2 == 0 else (False, True)):
+            order = ('tap', False, True)
+            for record in (order if rep % 2 == 0 else order[::-1]):
                 res = measure('loop', 'events', warmup_s, window_s, DOMAIN_RECORDER,
                               record=record, bag_dir=str(Path(tmp) / f'bag{rep}_{record}'))
-                print(f"[{NAME}] recorder child: {'with' if record else 'without'} recorder "
-                      f"{res['steps_per_s']:.0f} steps/s", file=sys.stderr, flush=True)
+                label = {'tap': 'with the tapping', True: 'with the subscribing',
+                         False: 'without'}[record]
+                print(f"[{NAME}] recorder child: {label} recorder "
+                      f"{res['steps_per_s']:.0f} steps/s, {res['cpu_us_per_step']:.0f} us "
+                      'CPU/step', file=sys.stderr, flush=True)
                 res['rep'] = rep
                 runs.append(res)
-        loss = 1.0 - _pair_ratio(runs, 'record', True, False, value='steps_per_cpu_s')
+        loss = 1.0 - _pair_ratio(runs, 'record', 'tap', False, value='steps_per_cpu_s')
         # rclpy's own share: the floor with and without a recorder that does nothing.
         null_runs = []
         for rep in range(reps):
@@ -314,7 +319,7 @@ def recorder_child(warmup_s: float, window_s: float, reps: int) -> dict:
                 null_runs.append(res)
         prof = None
         if loss >= TARGET_RECORDER_LOSS:
-            prof = profile_run('loop', window_s, DOMAIN_RECORDER, record=True,
+            prof = profile_run('loop', window_s, DOMAIN_RECORDER, record='tap',
                                bag_dir=str(Path(tmp) / 'bag_profile'), top=25)
     return {'fastdds_profile': profile, 'runs': runs, 'null_runs': null_runs, 'profile': prof}
 
@@ -539,27 +544,38 @@ def run(quick: bool) -> dict:
     t1 = time.perf_counter()
     rec = run_recorder(warmup, window, reps)
     rec_runs = rec['runs']
-    with_r, without_r = _med(rec_runs, record=True), _med(rec_runs, record=False)
-    kept = _pair_ratio(rec_runs, 'record', True, False, value='steps_per_cpu_s')
-    wall_kept = _pair_ratio(rec_runs, 'record', True, False)
+    with_r, without_r = _med(rec_runs, record='tap'), _med(rec_runs, record=False)
+    kept = _pair_ratio(rec_runs, 'record', 'tap', False, value='steps_per_cpu_s')
+    wall_kept = _pair_ratio(rec_runs, 'record', 'tap', False)
     loss = 1.0 - kept
-    cpu_with, cpu_without = _cpu_med(rec_runs, record=True), _cpu_med(rec_runs, record=False)
+    cpu_with, cpu_without = _cpu_med(rec_runs, record='tap'), _cpu_med(rec_runs, record=False)
     details['recorder'] = {k: v for k, v in rec.items() if k != 'profile'}
     profile = {}
     if rec.get('profile'):
         profile['loop_with_recorder'] = rec['profile']
     rows.append(harness.row(
-        'ROS lockstep loop with the in-process MCAP recorder (EventsExecutor): steps per '
-        'CPU-second (wall steps/s in brackets)',
+        'ROS lockstep loop with the in-process MCAP recorder tapping the loop\'s publishers '
+        '(as the demo records; EventsExecutor): steps per CPU-second (wall steps/s in '
+        'brackets)',
         f'{1e6 / cpu_with:.0f} steps/CPU-s = {cpu_with:.0f} us CPU/step (loss {loss:.0%}); '
         f'wall {with_r:.0f} steps/s (loss {1.0 - wall_kept:.0%}; runs '
-        f'{_runs_text(rec_runs, record=True)})',
+        f"{_runs_text(rec_runs, record='tap')})",
         f'{1e6 / cpu_without:.0f} steps/CPU-s = {cpu_without:.0f} us CPU/step without; '
         f'wall {without_r:.0f} steps/s (runs {_runs_text(rec_runs, record=False)})',
         kept, f'< {TARGET_RECORDER_LOSS:.0%} loss', loss < TARGET_RECORDER_LOSS,
         with_recorder=with_r, without_recorder=without_r, loss_cpu=loss,
         loss_wall=1.0 - wall_kept, cpu_with_us_per_step=cpu_with,
         cpu_without_us_per_step=cpu_without))
+    sub_kept = _pair_ratio(rec_runs, 'record', True, False, value='steps_per_cpu_s')
+    cpu_sub = _cpu_med(rec_runs, record=True)
+    rows.append(harness.row(
+        'ROS lockstep loop with the in-process recorder subscribing to every topic (how it '
+        'records nodes it cannot tap, e.g. in other processes)',
+        f'{1e6 / cpu_sub:.0f} steps/CPU-s = {cpu_sub:.0f} us CPU/step (loss '
+        f'{1.0 - sub_kept:.0%}); wall {_med(rec_runs, record=True):.0f} steps/s (runs '
+        f'{_runs_text(rec_runs, record=True)})',
+        f'{cpu_without:.0f} us CPU/step without', sub_kept, 'report', None,
+        loss_cpu=1.0 - sub_kept, cpu_with_us_per_step=cpu_sub))
     null_runs = rec['null_runs']
     per_step = 2 * loop_shape().nu + 9         # publications per step (see ros_pingpong)
     cpu_null = _cpu_med(null_runs, record='null')
@@ -573,7 +589,7 @@ def run(quick: bool) -> dict:
         f'{cpu_null:.0f} us CPU/step with, {cpu_bare:.0f} without: {null_cost:.0f} us per '
         f'step ({null_cost / per_step:.1f} us per message; floor loss {null_loss:.0%}); on the '
         f'loop this alone is a loss of {bound:.0%}',
-        f'recorder: {cpu_with - cpu_without:.0f} us per step', None, 'report', None,
+        f'subscribing recorder: {cpu_sub - cpu_without:.0f} us per step', None, 'report', None,
         null_cost_us_per_step=null_cost, null_floor_loss=null_loss,
         loop_loss_lower_bound=bound))
     phases['recorder'] = time.perf_counter() - t1

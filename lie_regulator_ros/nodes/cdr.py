@@ -71,6 +71,13 @@ class _Template:
         self.buf += struct.pack('<I', value)
         return at
 
+    def uint8(self, value: int) -> None:
+        self.buf.append(value)
+
+    def int32(self, value: int) -> None:
+        self._align(4)
+        self.buf += struct.pack('<i', value)
+
     def string(self, text: str) -> None:
         data = text.encode('utf-8')
         self.uint32(len(data) + 1)
@@ -116,6 +123,31 @@ class StampedWriter:
         _STAMP_LE.pack_into(buf, 4, sec, nanosec)
         self._values.pack_into(buf, self._values_at, *values)
         return bytes(buf)
+
+
+def encode_diagnostic_array(msg: Any) -> bytes:
+    """
+    Serialise a diagnostic_msgs/DiagnosticArray message object (padding zero).
+
+    rclpy's ``serialize_message`` leaves the alignment padding uninitialised, so equal
+    messages could give different bytes; this gives the same bytes for equal messages.
+    """
+    t = _Template()
+    t.int32(msg.header.stamp.sec)
+    t.uint32(msg.header.stamp.nanosec)
+    t.string(msg.header.frame_id)
+    t.uint32(len(msg.status))
+    for status in msg.status:
+        level = status.level
+        t.uint8(level[0] if isinstance(level, bytes) else int(level))
+        t.string(status.name)
+        t.string(status.message)
+        t.string(status.hardware_id)
+        t.uint32(len(status.values))
+        for pair in status.values:
+            t.string(pair.key)
+            t.string(pair.value)
+    return bytes(t.buf)
 
 
 class ClockWriter:

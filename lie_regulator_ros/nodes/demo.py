@@ -25,7 +25,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Callable, Iterable, Optional
+from typing import Any, Callable, Iterable, Optional, Sequence
 
 from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import TwistStamped
@@ -352,7 +352,9 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
             recorded = {'plant': {'duration': float(duration)}}
             for section, params in (overrides or {}).items():
                 recorded.setdefault(section, {}).update({p.name: p.value for p in params})
-            recorder, bag_note = _make_recorder(context, run_dir, path, recorded)
+            # The loop's topics are tapped: no in-process subscriptions (recorder_node).
+            recorder, bag_note = _make_recorder(context, run_dir, path, recorded,
+                                                tap=[exo, plant, reg])
             if recorder is not None:
                 nodes.append(recorder)
         executor = make_executor(context, executor_kind)
@@ -363,7 +365,7 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
             - set(_IGNORED_TOPICS)
 
         def ready() -> bool:
-            if recorder is not None and not published <= set(recorder.subscribed_topics):
+            if recorder is not None and not published <= set(recorder.recorded_topics):
                 return False
             return plant.endpoints_matched() and publishers_matched(loop_nodes)
 
@@ -494,7 +496,8 @@ def _exosystem_states(scenario: config.Scenario, ks: np.ndarray, dt: float) -> n
 
 
 def _make_recorder(context: Context, run_dir: Optional[Path], scenario_path: str,
-                   overrides: dict[str, dict[str, Any]]) -> tuple[Any, str]:
+                   overrides: dict[str, dict[str, Any]], tap: Sequence[Node] = ()
+                   ) -> tuple[Any, str]:
     try:
         from ..bag.loopbag import scenario_custom_data
         from .recorder_node import Recorder
@@ -503,7 +506,7 @@ def _make_recorder(context: Context, run_dir: Optional[Path], scenario_path: str
     bag_dir = Path(run_dir or default_run_dir()) / 'bag'
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
     try:
-        recorder = Recorder(bag_path=str(bag_dir), context=context,
+        recorder = Recorder(bag_path=str(bag_dir), context=context, tap=tap,
                             custom_data=scenario_custom_data(scenario_path, overrides))
     except Exception as err:  # noqa: B902 - the demo runs without a bag if it must
         return None, f'not recorded ({err})'

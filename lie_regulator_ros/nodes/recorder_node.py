@@ -26,6 +26,15 @@ keep_all, and
 cap of 5000 unread samples per reader, beyond which even reliable keep_all readers drop data.
 (A publisher's own keep_last history can still overwrite samples not yet acknowledged.)
 
+In-process nodes can be tapped instead (:meth:`Recorder.tap`, what the demo does): rclpy has
+no intra-process delivery, so a subscription in the same process costs the executor a take
+and a callback per message (about 5 us, more than the loop's own work per message); a
+tapped publisher writes its payload to the bag in the publish call (log time = publish time
+= the recorder's clock at the call; message objects are serialised first).  A topic is
+tapped only while every publisher the graph shows on it belongs to a tapped node; when
+another one appears the topic goes back to a subscription (messages published before that
+subscription is matched can be missing).
+
 Types without Python bindings cannot be subscribed to and are skipped with a warning; types
 without an installed ``.msg`` are recorded with an empty schema (as rosbag2 does).
 SIGINT/SIGTERM close the bag after taking what was already delivered (summary, indexes,
@@ -66,6 +75,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 
 NODE_NAME = 'recorder'
@@ -225,7 +235,8 @@ class Recorder(Node):
                  poll_period: Optional[float] = None, chunk_size: Optional[int] = None,
                  compression: Optional[str] = None, flush_period: Optional[float] = None,
                  history_depth: Optional[int] = None, drain_batch: Optional[int] = None,
-                 custom_data: Optional[Dict[str, str]] = None, node_name: str = NODE_NAME,
+                 custom_data: Optional[Dict[str, str]] = None, tap: Sequence[Node] = (),
+                 node_name: str = NODE_NAME,
                  namespace: Optional[str] = None, context: Optional[Context] = None,
                  parameter_overrides: Optional[List[Parameter]] = None,
                  cli_args: Optional[List[str]] = None) -> None:
@@ -234,6 +245,7 @@ class Recorder(Node):
 
         :param custom_data: extra ``custom_data`` entries of the bag metadata (str -> str),
             e.g. the scenario a loop ran with (the demo stores it, see docs/bags.md).
+        :param tap: nodes of this process whose publishers are tapped (:meth:`tap`).
         :raises RecorderConfigError: for an invalid parameter (the node is destroyed).
         :raises FileExistsError: if ``bag_path`` already holds a bag.
         """
@@ -254,6 +266,9 @@ class Recorder(Node):
         self._lock = threading.Lock()
         self._writer: Optional[BagWriter] = None
         self._subs: Dict[str, Any] = {}
+        self._tap_nodes: set = set()                     # (namespace, name) of tapped nodes
+        self._tap_candidates: Dict[str, List[Any]] = {}  # topic -> their publishers
+        self._tapped: Dict[str, List[Any]] = {}          # topic -> [(publisher, publish)]
         self._warned: set = set()
         self._dropped = 0
         try:
@@ -270,7 +285,7 @@ class Recorder(Node):
         self.get_logger().info(f"Recording to '{self._writer.path}'")
         self._poll_timer = self.create_timer(cfg['poll_period'], self.poll_graph)
         self._flush_timer = self.create_timer(cfg['flush_period'] / 2.0, self._maybe_flush)
-        self.poll_graph()
+        self.tap(tap)
 
     # -- parameters ----------------------------------------------------------------------
     def _read_parameters(self) -> Dict[str, Any]:
@@ -331,6 +346,72 @@ class Recorder(Node):
         """Return the topics subscribed to so far."""
         return sorted(self._subs)
 
+    @property
+    def tapped_topics(self) -> List[str]:
+        """Return the topics recorded by publisher taps (:meth:`tap`)."""
+        return sorted(self._tapped)
+
+    @property
+    def recorded_topics(self) -> List[str]:
+        """Return every topic recorded so far (subscribed or tapped)."""
+        return sorted(set(self._subs) | set(self._tapped))
+
+    def tap(self, nodes: Sequence[Node]) -> None:
+        """
+        Record the selected topics that `nodes` (this process) publish by tapping publish.
+
+        Call before the nodes publish (or pass them to the constructor): a topic already
+        subscribed to stays a subscription.  See the module docstring for the rules.
+        """
+        for node in nodes:
+            self._tap_nodes.add((node.get_namespace(), node.get_name()))
+            for pub in node.publishers:
+                if self.wants(pub.topic_name) and pub.topic_name not in self._subs:
+                    self._tap_candidates.setdefault(pub.topic_name, []).append(pub)
+        self.poll_graph()
+
+    def _tap_state(self, name: str, endpoints: Sequence[Any]) -> str:
+        """Return 'tap', 'subscribe' or 'wait' (the graph does not show every tapped one)."""
+        candidates = self._tap_candidates.get(name)
+        if not candidates:
+            return 'subscribe'
+        foreign = [e for e in endpoints
+                   if (e.node_namespace, e.node_name) not in self._tap_nodes]
+        if foreign or len(endpoints) > len(candidates):
+            return 'subscribe'
+        return 'tap' if len(endpoints) == len(candidates) else 'wait'
+
+    def _tap_topic(self, name: str, type_name: str, endpoints: Sequence[Any]) -> None:
+        if self._register(name, type_name, endpoints) is None:
+            return
+        write = self._writer.channel_writer(name)
+        use_clock = self.get_parameter('use_sim_time').value
+        clock = self.get_clock()
+        taps = []
+        for pub in self._tap_candidates[name]:
+            publish = pub.publish
+            own = vars(pub).get('publish')      # an instance-level wrapper (e.g. faults)
+
+            def tapped(msg: Any, _publish: Any = publish) -> None:
+                _publish(msg)
+                try:
+                    write(msg if type(msg) is bytes else serialize_message(msg),
+                          clock.now().nanoseconds if use_clock else time.time_ns())
+                except ValueError:
+                    self._dropped += 1     # published after close(): nothing to write to
+
+            pub.publish = tapped
+            taps.append((pub, own))
+        self._tapped[name] = taps
+        self.get_logger().info(f"Tapped topic '{name}' ({len(taps)} in-process publishers)")
+
+    def _untap(self, name: str) -> None:
+        for pub, own in self._tapped.pop(name, []):
+            if own is None:
+                del pub.publish             # the class's publish again
+            else:
+                pub.publish = own
+
     def wants(self, topic: str) -> bool:
         """Return True if ``topic`` is selected by the ``topics``/``exclude_topics`` params."""
         if self._config['topics']:
@@ -357,6 +438,14 @@ class Recorder(Node):
             if name in self._subs:
                 self._check_new_offers(name)
                 continue
+            if name in self._tapped:
+                endpoints = self.get_publishers_info_by_topic(name)
+                if self._tap_state(name, endpoints) != 'subscribe':
+                    continue
+                self._warn_once(f'untap:{name}', f"a publisher outside the tapped nodes "
+                                f"appeared on '{name}': recording it by subscription")
+                self._untap(name)
+                self._tap_candidates.pop(name, None)
             if len(types) != 1:
                 self._warn_once(f'types:{name}', f"Topic '{name}' has more than one type "
                                 f'({types}); only topics with one type are recorded')
@@ -370,6 +459,26 @@ class Recorder(Node):
         endpoints = self.get_publishers_info_by_topic(name)
         if not endpoints:
             return  # unpublished topics are not recorded (rosbag2's default)
+        state = self._tap_state(name, endpoints)
+        if state == 'wait':
+            return
+        if state == 'tap':
+            self._tap_topic(name, type_name, endpoints)
+            return
+        msg_cls = self._register(name, type_name, endpoints)
+        if msg_cls is None:
+            return
+        request = qos_mod.adapt_request_to_offers(
+            qos_mod.profiles_from_endpoints(endpoints),
+            depth=self._config['history_depth'] or None)
+        subscription = self.create_subscription(
+            msg_cls, name, self._make_callback(name), qos_mod.profile_to_rclpy(request),
+            raw=True)
+        self._subs[name] = subscription
+        self.get_logger().info(f"Subscribed to topic '{name}'")
+
+    def _register(self, name: str, type_name: str, endpoints: Sequence[Any]) -> Any:
+        """Add the topic to the bag (offers, type hash, definition); return its class."""
         msg_cls = import_message_type(type_name)
         if msg_cls is None:
             self._warn_once(f'type:{type_name}', f"Topic '{name}' has unknown type "
@@ -389,13 +498,7 @@ class Recorder(Node):
             self._warn_once(f'def:{type_name}', 'no message definition found for '
                             f"'{type_name}'; recording '{name}' with an empty schema")
         self._writer.add_topic(name, type_name, offers, type_hash, definition=definition)
-        request = qos_mod.adapt_request_to_offers(
-            offers, depth=self._config['history_depth'] or None)
-        subscription = self.create_subscription(
-            msg_cls, name, self._make_callback(name), qos_mod.profile_to_rclpy(request),
-            raw=True)
-        self._subs[name] = subscription
-        self.get_logger().info(f"Subscribed to topic '{name}'")
+        return msg_cls
 
     def _check_new_offers(self, name: str) -> None:
         sub = self._subs[name]
@@ -477,6 +580,8 @@ class Recorder(Node):
             if self._writer is None:
                 return None
             if not self._writer.closed:
+                for name in list(self._tapped):
+                    self._untap(name)
                 for sub in list(self._subs.values()):
                     self.destroy_subscription(sub)
                 self.destroy_timer(self._poll_timer)

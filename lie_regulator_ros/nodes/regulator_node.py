@@ -579,7 +579,7 @@ class RegulatorNode(LoopNode):
         self._last_diag_wall = time.monotonic()
         arr.status = [self._assumptions_status(name), self._inputs_status(name, since),
                       self._actuator_status(name, since), self._loop_status(name, since)]
-        self._pub_diag.publish(arr)
+        self._pub_diag.publish(cdr.encode_diagnostic_array(arr))
 
     def _assumptions_status(self, name: str) -> DiagnosticStatus:
         ok = self.assumption3.ok

@@ -13,6 +13,7 @@ from rclpy.qos import DurabilityPolicy
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import get_typestore
@@ -216,3 +217,52 @@ def test_other_executors(tmp_path, ros_context, spin_until, kind):
         node.destroy_node()
     values = [m.data for m in BagReader(tmp_path / 'b').messages()]
     assert values == [serialize_message(Float64(data=float(i))) for i in range(500)]
+
+
+def test_tapped_publishers_are_recorded_and_a_foreign_publisher_switches_to_a_subscription(
+        tmp_path, ros_context, executor, spin_until):
+    """tap=[node]: its topics are recorded in publish; another publisher -> subscription."""
+    own = rclpy.create_node('own', context=ros_context)
+    other = None
+    pub = own.create_publisher(Vector3Stamped, f'{NS}/tapped', QoSProfile(depth=N))
+    typed = own.create_publisher(String, f'{NS}/typed', QoSProfile(depth=N))
+    recorder = Recorder(bag_path=str(tmp_path / 'bag'), context=ros_context, tap=[own],
+                        poll_period=0.05)
+    executor.add_node(own)
+    executor.add_node(recorder)
+    sent = []
+    try:
+        assert spin_until(executor, lambda: f'{NS}/tapped' in recorder.tapped_topics)
+        assert recorder.subscribed_topics == [] and f'{NS}/typed' in recorder.tapped_topics
+        for i in range(10):
+            v = Vector3Stamped()
+            v.vector.x = float(i)
+            data = serialize_message(v)
+            pub.publish(data)
+            sent.append(data)
+            typed.publish(String(data=f's{i}'))      # a message object: serialised
+        assert recorder.topic_counts() == {f'{NS}/tapped': 10, f'{NS}/typed': 10}
+        other = rclpy.create_node('other', context=ros_context)
+        pub2 = other.create_publisher(Vector3Stamped, f'{NS}/tapped', QoSProfile(depth=N))
+        executor.add_node(other)
+        assert spin_until(executor, lambda: f'{NS}/tapped' in recorder.subscribed_topics)
+        assert recorder.tapped_topics == [f'{NS}/typed']
+        assert spin_until(executor, lambda: recorder._subs[f'{NS}/tapped']
+                          .get_publisher_count() == 2)
+        for i in range(10, 20):
+            v = Vector3Stamped()
+            v.vector.x = float(i)
+            data = serialize_message(v)
+            (pub if i % 2 else pub2).publish(data)
+            sent.append(data)
+        assert spin_until(executor, lambda: recorder.topic_counts()[f'{NS}/tapped'] == 20)
+    finally:
+        recorder.close()
+        for node in (recorder, own, other):
+            if node is not None:
+                node.destroy_node()
+    recorded = [m.data for m in BagReader(tmp_path / 'bag').messages(topics=[f'{NS}/tapped'])]
+    assert sorted(recorded) == sorted(sent)
+    strings = [m.data for m in BagReader(tmp_path / 'bag').messages(topics=[f'{NS}/typed'])]
+    assert [deserialize_message(d, String).data for d in strings] == [f's{i}' for i in range(10)]
+    assert 'publish' not in vars(typed)            # the tap is removed on close

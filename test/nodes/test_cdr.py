@@ -209,3 +209,22 @@ def test_nodes_drop_malformed_payloads_over_ros(ros_context, executor):
     finally:
         for node in (source, plant, reg):
             node.destroy_node()
+
+
+@settings(max_examples=100, deadline=None)
+@given(frame=FRAMES, sec=SECS, nsec=NSECS,
+       statuses=st.lists(st.tuples(st.sampled_from([0, 1, 2, 3]), FRAMES, FRAMES, FRAMES,
+                                   st.lists(st.tuples(FRAMES, FRAMES), max_size=4)),
+                         max_size=4))
+def test_diagnostic_array_encoding(frame, sec, nsec, statuses):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    msg = _header(DiagnosticArray(), frame, sec, nsec)
+    msg.status = [DiagnosticStatus(level=bytes([level]), name=name, message=text,
+                                   hardware_id=hw,
+                                   values=[KeyValue(key=k, value=v) for k, v in pairs])
+                  for level, name, text, hw, pairs in statuses]
+    data = cdr.encode_diagnostic_array(msg)
+    assert deserialize_message(data, DiagnosticArray) == msg
+    assert len(data) == len(serialize_message(msg))
+    assert data == cdr.encode_diagnostic_array(deserialize_message(data, DiagnosticArray))

@@ -14,8 +14,10 @@ Faults in the closed loop over ROS 2, in one process (nodes/fault_injector.py).
 
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 
 from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.config import load_scenario
@@ -77,7 +79,8 @@ def test_stale_input_gives_the_safe_command_and_recovers(ros_context):
 
     def prepare(exo, plant, reg):
         publish = reg._pub_diag.publish
-        reg._pub_diag.publish = lambda msg: (diagnostics.append(msg), publish(msg))
+        reg._pub_diag.publish = lambda msg: (
+            diagnostics.append(deserialize_message(msg, DiagnosticArray)), publish(msg))
 
     over = {'regulator': FAST['regulator'] + [Parameter('diagnostics_period', value=0.05)],
             'plant': FAST['plant']}
@@ -204,7 +207,7 @@ def test_a_stalled_regulator_still_reports_on_diagnostics(ros_context):
                                                        str(BACKSTEPPING)],
                         parameter_overrides=[Parameter('diagnostics_period', value=0.2)])
     sent = []
-    reg._pub_diag.publish = sent.append
+    reg._pub_diag.publish = lambda msg: sent.append(deserialize_message(msg, DiagnosticArray))
     executor = make_executor(ros_context)
     executor.add_node(reg)
     try:
