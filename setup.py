@@ -13,7 +13,8 @@ def native_extensions():
     Return the optional compiled hot paths; each has a pure-Python fallback.
 
     * control/_so3_native.c: the SO(3) regulator step (needs numpy's headers at build time);
-    * sim/_scalar_so3_native.c: the SO(3) plant and reference steps (CPython API only).
+    * sim/_scalar_so3_native.c: the SO(3) plant and reference steps (CPython API only);
+    * bag/_mcap_native.c: the bag writer's MCAP record queue and publisher tap (CPython API).
 
     optional=True: without a working compiler the package installs without them.
     """
@@ -21,6 +22,9 @@ def native_extensions():
     args = [] if sys.platform == 'win32' else ['-ffp-contract=off']
     extensions = [Extension(package_name + '.sim._scalar_so3_native',
                             sources=[package_name + '/sim/_scalar_so3_native.c'],
+                            extra_compile_args=args, optional=True),
+                  Extension(package_name + '.bag._mcap_native',
+                            sources=[package_name + '/bag/_mcap_native.c'],
                             extra_compile_args=args, optional=True)]
     try:
         import numpy

@@ -162,6 +162,8 @@ def test_entry_points_match_setup_py(colcon_install):
      'print(k.BACKEND, k.native_module.__file__)'),
     ('sim', '_scalar_so3_native', 'from lie_regulator_ros.sim import scalar_so3 as k; '
      "print('native' if k.NATIVE else 'python', k.NATIVE.__file__ if k.NATIVE else '-')"),
+    ('bag', '_mcap_native', 'from lie_regulator_ros.bag import writer as k; '
+     "m = k._mcap_native; print('native' if m else 'python', m.__file__ if m else '-')"),
 ])
 def test_native_kernel_built_and_used(colcon_install, ros_domain_id, subpackage, module,
                                       probe):

@@ -48,6 +48,7 @@ from lie_regulator_ros.bag.metadata import TopicInfo
 from lie_regulator_ros.bag.metadata import write_metadata_file
 from lie_regulator_ros.bag.msgdefs import get_message_definition
 from lie_regulator_ros.bag.msgdefs import MessageDefinition
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType
 from mcap.writer import IndexType
@@ -61,6 +62,12 @@ MIN_CHUNK_SIZE = 1024
 FLUSH_CHECK_EVERY = 32
 MAX_CHUNK_SIZE = 64 * 1024 * 1024
 PathLike = Union[str, os.PathLike]
+try:        # the compiled record queue (setup.py; LIE_REGULATOR_NATIVE=0 disables it)
+    if os.environ.get('LIE_REGULATOR_NATIVE', '1') == '0':
+        raise ImportError('LIE_REGULATOR_NATIVE=0')
+    from lie_regulator_ros.bag import _mcap_native
+except ImportError:
+    _mcap_native = None
 #: MCAP Message record header: opcode 0x05, record length, channel_id, sequence, log_time,
 #: publish_time (the spec's field order, little-endian).
 _MESSAGE_HEADER = struct.Struct('<BQHIQQ')
@@ -68,34 +75,96 @@ _MESSAGE_OPCODE = 0x05
 _MESSAGE_FIXED = 22          # bytes of the record after its length field, without the data
 
 
+class _PyRecordQueue:
+    """
+    The queue of MCAP Message records in Python (reference of ``_mcap_native.RecordQueue``).
+
+    ``append(channel_id, log_time, data, publish_time, sequence)`` returns True when the
+    chunk (base + queued bytes) exceeds chunk_size; ``take()`` returns (records, {channel:
+    packed (log_time, offset) uint64 pairs}, count, min log_time, max log_time, {channel:
+    count}) and empties the queue; ``base`` is the chunk offset of the queued records.
+    """
+
+    def __init__(self, chunk_size: int) -> None:
+        self.chunk_size = chunk_size
+        self.base = 0
+        self._parts: list = []
+        self._entries: list = []        # (channel_id, log_time, offset in the queue)
+        self._len = 0
+
+    @property
+    def pending(self) -> int:
+        """Return the number of queued messages."""
+        return len(self._entries)
+
+    def append(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+               sequence: int) -> bool:
+        """Queue one record; return True if the chunk is full."""
+        size = len(data)
+        self._parts += (_MESSAGE_HEADER.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + size,
+                                             channel_id, sequence, log_time, publish_time),
+                        data)
+        self._entries.append((channel_id, log_time, self._len))
+        self._len += _MESSAGE_FIXED + 9 + size
+        return self.base + self._len > self.chunk_size
+
+    def take(self) -> tuple:
+        """Return and remove the queued records with their index (see the class)."""
+        entries, base = self._entries, self.base
+        runs: Dict[int, list] = {}
+        for channel_id, log_time, offset in entries:
+            runs.setdefault(channel_id, []).extend((log_time, base + offset))
+        times = [e[1] for e in entries]
+        out = (b''.join(self._parts),
+               {c: struct.pack(f'<{len(r)}Q', *r) for c, r in runs.items()}, len(entries),
+               min(times, default=0), max(times, default=0),
+               {c: len(r) // 2 for c, r in runs.items()})
+        self.base += self._len
+        self._parts, self._entries, self._len = [], [], 0
+        return out
+
+
+class _PackedMessageIndex(MessageIndex):
+    """A MessageIndex whose entries are kept packed (uint64 log_time, offset pairs)."""
+
+    def write(self, stream: Any) -> None:
+        """Write the record as MessageIndex.write does, from the packed entries."""
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(self.packed))
+        stream.write(bytes(self.packed))
+        stream.finish_record()
+
+
 class _ChunkAppender:
     """
     Append Message records to an mcap ``Writer``'s open chunk without ``add_message``.
 
-    Per message: one pack of the record header and two list appends.  The pending records
-    go into mcap's chunk buffer in one write by :meth:`sync`, which also does what
-    ``Writer.add_message`` and ``ChunkBuilder.add_message`` of mcap 1.6 do per message
-    (message index entries (log_time, offset), the chunk's and the file's start and end
-    times, the counts).  The owner calls :meth:`sync` before any other call on the mcap
-    writer; a chunk that exceeds chunk_size is synced and finalised by the writer's own code
-    at the same message as ``add_message`` would, so the file is the same byte for byte.
-    :meth:`attach` returns None when the writer's internals are not the expected ones.
+    Messages go into a record queue (compiled ``_mcap_native.RecordQueue`` or
+    :class:`_PyRecordQueue`); :meth:`sync` hands the queued records to mcap's chunk in one
+    write and does what ``Writer.add_message`` and ``ChunkBuilder.add_message`` of mcap 1.6
+    do per message (message index entries (log_time, offset), the chunk's and the file's
+    start and end times, the counts).  The owner calls :meth:`sync` before and
+    :meth:`rebase` after any other call on the mcap writer; a chunk that exceeds
+    chunk_size is synced and finalised by the writer's own code at the same message as
+    ``add_message`` would, so the file is the same byte for byte.  :meth:`attach` returns
+    None when the writer's internals are not the expected ones.
     """
 
-    def __init__(self, writer: McapWriter, chunk_size: int) -> None:
+    def __init__(self, writer: McapWriter, chunk_size: int, native: bool) -> None:
         self._builder = writer._Writer__chunk_builder
         self._stats = writer._Writer__statistics
         self._finalize = writer._Writer__maybe_finalize_chunk
-        self._chunk_size = chunk_size
-        self._parts: list = []          # record headers and data, in order
-        self._index: list = []          # (channel_id, log_time, offset in the chunk)
-        self._end = 0                   # chunk offset after the pending records
+        queue_type = _mcap_native.RecordQueue if native else _PyRecordQueue
+        self.queue = queue_type(chunk_size)
+        self.native = native
 
     @classmethod
-    def attach(cls, writer: McapWriter, chunk_size: int) -> Optional['_ChunkAppender']:
+    def attach(cls, writer: McapWriter, chunk_size: int,
+               native: bool = True) -> Optional['_ChunkAppender']:
         """Return an appender for `writer`, or None if mcap's internals differ."""
         try:
-            appender = cls(writer, chunk_size)
+            appender = cls(writer, chunk_size, native and _mcap_native is not None)
             builder, stats = appender._builder, appender._stats
             ok = (callable(appender._finalize)
                   and isinstance(builder.record_writer._buffer, io.BytesIO)
@@ -107,58 +176,55 @@ class _ChunkAppender:
                   and isinstance(stats.channel_message_counts, dict))
         except AttributeError:
             return None
-        return appender if ok else None
+        if not ok:
+            return None
+        appender.rebase()
+        return appender
 
     def append(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                sequence: int) -> None:
         """Append one message (as ``Writer.add_message(channel_id, log_time, ...)``)."""
-        index = self._index
-        if not index:
-            self._end = self._builder.record_writer._buffer.tell()
-        offset = self._end
-        size = len(data)
-        self._end = end = offset + _MESSAGE_FIXED + 9 + size
-        self._parts += (_MESSAGE_HEADER.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + size,
-                                             channel_id, sequence, log_time, publish_time),
-                        data)
-        index.append((channel_id, log_time, offset))
-        if end > self._chunk_size:
-            self.sync()
-            self._finalize()
+        if self.queue.append(channel_id, log_time, data, publish_time, sequence):
+            self.chunk_full()
+
+    def chunk_full(self) -> None:
+        """Hand the queue to mcap and finalise the chunk (it exceeds chunk_size)."""
+        self.sync()
+        self._finalize()
+        self.rebase()
+
+    def rebase(self) -> None:
+        """Take the chunk's current size as the offset of the next queued record."""
+        self.queue.base = self._builder.record_writer._buffer.tell()
 
     def sync(self) -> None:
-        """Move the pending records into mcap's chunk, with their index and statistics."""
-        pending = self._index
-        if not pending:
+        """Move the queued records into mcap's chunk, with their index and statistics."""
+        if not self.queue.pending:
             return
+        records, runs, n, low, high, counts = self.queue.take()
         builder, stats = self._builder, self._stats
-        builder.record_writer._buffer.write(b''.join(self._parts))
-        self._parts, self._index = [], []
-        indices, counts = builder.message_indices, stats.channel_message_counts
-        start, end = builder.message_start_time, builder.message_end_time
-        s_start, s_end = stats.message_start_time, stats.message_end_time
-        if builder.num_messages == 0:
-            start = pending[0][1]
-        if stats.message_count == 0:
-            s_start = pending[0][1]
-        for channel_id, log_time, offset in pending:
-            if log_time < start:
-                start = log_time
-            if log_time > end:
-                end = log_time
-            if log_time < s_start:
-                s_start = log_time
-            if log_time > s_end:
-                s_end = log_time
+        builder.record_writer._buffer.write(records)
+        indices, totals = builder.message_indices, stats.channel_message_counts
+        for channel_id, run in runs.items():
             entry = indices.get(channel_id)
-            if not entry:
-                entry = indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
-            entry.records.append((log_time, offset))
-            counts[channel_id] += 1
-        builder.message_start_time, builder.message_end_time = start, end
-        builder.num_messages += len(pending)
-        stats.message_start_time, stats.message_end_time = s_start, s_end
-        stats.message_count += len(pending)
+            if not isinstance(entry, _PackedMessageIndex):
+                entry = indices[channel_id] = _PackedMessageIndex(channel_id=channel_id,
+                                                                  records=[])
+                entry.packed = bytearray()
+            entry.packed += run
+            totals[channel_id] += counts[channel_id]
+        if builder.num_messages == 0:
+            builder.message_start_time = low
+        else:
+            builder.message_start_time = min(builder.message_start_time, low)
+        builder.message_end_time = max(builder.message_end_time, high)
+        builder.num_messages += n
+        if stats.message_count == 0:
+            stats.message_start_time = low
+        else:
+            stats.message_start_time = min(stats.message_start_time, low)
+        stats.message_end_time = max(stats.message_end_time, high)
+        stats.message_count += n
 
 
 def _no_op() -> None:
@@ -196,7 +262,8 @@ class BagWriter:
                  flush_period: float = 1.0, custom_data: Optional[Mapping[str, str]] = None,
                  ros_distro: Optional[str] = None,
                  definitions: Optional[Callable[[str], MessageDefinition]] = None,
-                 clock: Callable[[], float] = time.monotonic, fast_path: bool = True) -> None:
+                 clock: Callable[[], float] = time.monotonic, fast_path: bool = True,
+                 native: bool = True) -> None:
         """
         Create the bag directory and the MCAP file and write the header.
 
@@ -213,6 +280,7 @@ class BagWriter:
         :param clock: monotonic time source in seconds, for the flush period.
         :param fast_path: append messages with :class:`_ChunkAppender` (False: mcap's
             ``add_message``; the file is the same).
+        :param native: the appender's queue compiled (``_mcap_native``) when it is built.
         :raises ValueError: for an out-of-range ``chunk_size``/``flush_period`` or unknown
             ``compression``.
         :raises FileExistsError: if the bag already exists.
@@ -244,12 +312,16 @@ class BagWriter:
             index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
             use_chunking=True, use_statistics=True, use_summary_offsets=True)
         self._mcap.start(profile=PROFILE, library=LIBRARY)
-        appender = _ChunkAppender.attach(self._mcap, self.chunk_size) if fast_path else None
+        appender = (_ChunkAppender.attach(self._mcap, self.chunk_size, native)
+                    if fast_path else None)
+        self._appender = appender
         self._add_message = appender.append if appender is not None else self._mcap.add_message
-        #: Called before any other call on the mcap writer (queued records first).
+        #: Called before (sync) and after (rebase) any other call on the mcap writer.
         self._sync: Callable[[], None] = appender.sync if appender is not None else _no_op
+        self._rebase: Callable[[], None] = appender.rebase if appender is not None else _no_op
         self._stats = appender._stats if appender is not None else None
         self.fast_path = appender is not None
+        self.native = appender is not None and appender.native
         self._schemas: Dict[str, int] = {}
         self._channels: Dict[str, int] = {}
         self._topics: Dict[str, TopicInfo] = {}
@@ -299,6 +371,7 @@ class BagWriter:
                 topic=name, message_encoding=serialization_format, schema_id=schema_id,
                 metadata={'offered_qos_profiles': qos_mod.dump_profiles(profiles),
                           'topic_type_hash': type_description_hash})
+            self._rebase()
             self._channels[name] = channel_id
             self._counts[name] = 0
             self._topics[name] = TopicInfo(
@@ -360,6 +433,35 @@ class BagWriter:
 
         return write
 
+    def tap(self, topic: str, publish: Callable[[Any], None],
+            fallback: Callable[[Any], None]) -> Callable[[Any], None]:
+        """
+        Return ``publish(msg)`` that calls `publish` and records a bytes `msg` on `topic`.
+
+        log time = publish time = the system clock at the call; anything that is not bytes
+        goes to ``fallback(msg)`` (e.g. serialise, then :meth:`channel_writer`).  Compiled
+        (``_mcap_native.Tap``) with the compiled queue, else a Python function.
+        """
+        channel_id = self._channels[topic]
+        if self.native:
+            return _mcap_native.Tap(publish, self._appender.queue, channel_id,
+                                    self._chunk_full_locked, fallback)
+        write = self.channel_writer(topic)
+
+        def tapped(msg: Any) -> None:
+            publish(msg)
+            if type(msg) is bytes:
+                write(msg, time.time_ns())
+            else:
+                fallback(msg)
+
+        return tapped
+
+    def _chunk_full_locked(self) -> None:
+        with self._lock:
+            if not self._closed:
+                self._appender.chunk_full()
+
     def _count_message(self, topic: str, log_time: int) -> None:
         """Count one message (mcap keeps the counts on the fast path); check the flush."""
         self._count += 1
@@ -390,13 +492,18 @@ class BagWriter:
     def _flush_locked(self) -> None:
         self._sync()
         self._mcap.flush()
+        self._rebase()
         self._last_flush = self._clock()
 
     # -- metadata ------------------------------------------------------------------------
     @property
     def message_count(self) -> int:
         """Return the number of messages written so far."""
-        return self._count
+        with self._lock:
+            if self._stats is None:
+                return self._count
+            self._sync()
+            return self._stats.message_count
 
     @property
     def closed(self) -> bool:
@@ -416,20 +523,21 @@ class BagWriter:
         """Return the bag metadata as of now (``bag_size`` = current MCAP file size)."""
         with self._lock:
             meta = self._meta
-            meta.message_count = self._count
+            count = self.message_count
+            meta.message_count = count
             counts = self.topic_counts()
             for name, topic in self._topics.items():
                 topic.message_count = counts[name]
             meta.topics = list(self._topics.values())
-            if self._stats is not None and self._count:
+            if self._stats is not None and count:
                 self._start = self._stats.message_start_time
                 self._end = self._stats.message_end_time
-            if self._count:
+            if count:
                 meta.starting_time = self._start
                 meta.duration = self._end - self._start
             self._file.starting_time = meta.starting_time
             self._file.duration = meta.duration
-            self._file.message_count = self._count
+            self._file.message_count = count
             try:
                 meta.bag_size = self.mcap_path.stat().st_size
             except OSError:

@@ -387,19 +387,24 @@ class Recorder(Node):
         write = self._writer.channel_writer(name)
         use_clock = self.get_parameter('use_sim_time').value
         clock = self.get_clock()
+
+        def record(msg: Any) -> None:
+            try:
+                write(msg if type(msg) is bytes else serialize_message(msg),
+                      clock.now().nanoseconds if use_clock else time.time_ns())
+            except ValueError:
+                self._dropped += 1         # published after close(): nothing to write to
+
         taps = []
         for pub in self._tap_candidates[name]:
             publish = pub.publish
             own = vars(pub).get('publish')      # an instance-level wrapper (e.g. faults)
-
-            def tapped(msg: Any, _publish: Any = publish) -> None:
-                _publish(msg)
-                try:
-                    write(msg if type(msg) is bytes else serialize_message(msg),
-                          clock.now().nanoseconds if use_clock else time.time_ns())
-                except ValueError:
-                    self._dropped += 1     # published after close(): nothing to write to
-
+            if use_clock:
+                def tapped(msg: Any, _publish: Any = publish) -> None:
+                    _publish(msg)
+                    record(msg)
+            else:   # the system clock: compiled when the bag writer's queue is
+                tapped = self._writer.tap(name, publish, record)
             pub.publish = tapped
             taps.append((pub, own))
         self._tapped[name] = taps

@@ -14,6 +14,7 @@ from lie_regulator_ros.bag.reader import BagError
 from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.bag.reader import read_messages
 from lie_regulator_ros.bag.recover import recover_bag
+from lie_regulator_ros.bag import writer as writer_module
 from lie_regulator_ros.bag.writer import BagWriter
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -340,7 +341,7 @@ def test_any_truncation_reads_a_prefix(tmp_path):
 
 @pytest.mark.parametrize('compression', ['zstd', 'none'])
 def test_fast_append_path_writes_the_same_file_as_mcap_add_message(tmp_path, compression):
-    """_ChunkAppender (the recorder's path) = mcap's Writer.add_message, byte for byte."""
+    """_ChunkAppender (compiled and Python queue) = mcap's Writer.add_message, byte for byte."""
     import random
 
     rng = random.Random(7)
@@ -351,24 +352,60 @@ def test_fast_append_path_writes_the_same_file_as_mcap_add_message(tmp_path, com
         data = bytes(rng.randrange(256) for _ in range(rng.randint(0, 300)))
         messages.append((topic, data, log_time, log_time - rng.randint(0, 50), k % 7))
     files = []
-    for fast in (True, False):
-        bag = tmp_path / f'bag_{fast}'
+    for fast, native in ((True, True), (True, False), (False, False)):
+        bag = tmp_path / f'bag_{fast}_{native}'
         ticks = iter(range(10**6))
         writer = BagWriter(bag, chunk_size=4096, compression=compression,
                            clock=lambda: float(next(ticks)), flush_period=1e9,
-                           fast_path=fast, mcap_name='run.mcap')
+                           fast_path=fast, native=native, mcap_name='run.mcap')
         assert writer.fast_path is fast
-        for name in ('/a', '/b', '/c'):
+        assert writer.native is (native and writer_module._mcap_native is not None)
+        for name in ('/a', '/b'):
             writer.add_topic(name, 'std_msgs/msg/String', type_description_hash=HASH)
-        for topic, data, log_time, publish_time, seq in messages:
+        for k, (topic, data, log_time, publish_time, seq) in enumerate(messages):
+            if k == 1500:                  # a topic added in the middle of a chunk
+                writer.add_topic('/c', 'std_msgs/msg/String', type_description_hash=HASH)
+            if topic == '/c' and k < 1500:
+                topic = '/a'
             writer.write(topic, data, log_time, publish_time, seq)
         writer.flush()                     # a flush in the middle of the run
+        assert writer.message_count == 3000 and sum(writer.topic_counts().values()) == 3000
         for topic, data, log_time, publish_time, seq in messages[:100]:
             writer.write(topic, data, log_time + 10**8, publish_time, seq)
         writer.close()
         files.append((bag / writer.mcap_name).read_bytes())
-    assert files[0] == files[1]
-    with open(tmp_path / 'bag_True' / 'run.mcap', 'rb') as stream:
+    assert files[0] == files[1] == files[2]
+    messages = [('/a' if t == '/c' and k < 1500 else t, d, lt, pt, sq)
+                for k, (t, d, lt, pt, sq) in enumerate(messages)]
+    with open(tmp_path / 'bag_True_True' / 'run.mcap', 'rb') as stream:
         read = [(c.topic, m.data, m.log_time) for _, c, m in make_reader(stream).iter_messages(
             log_time_order=False)]
     assert len(read) == 3100 and read[:3000] == [(t, d, lt) for t, d, lt, _, _ in messages]
+
+
+@pytest.mark.parametrize('native', [True, False])
+def test_tap_records_what_is_published(tmp_path, native):
+    """BagWriter.tap: publish is called first, bytes are recorded, the rest goes to fallback."""
+    import time
+
+    published, fallback = [], []
+    writer = BagWriter(tmp_path / 'bag', chunk_size=2048, native=native)
+    writer.add_topic('/t', 'std_msgs/msg/String')
+    tap = writer.tap('/t', published.append, fallback.append)
+    t0 = time.time_ns()
+    payloads = [bytes([i % 256]) * (i % 97) for i in range(500)]
+    for i, data in enumerate(payloads):
+        tap(data)
+        if i % 100 == 0:
+            tap(str(i))                         # not bytes: fallback only
+    t1 = time.time_ns()
+    assert published[:2] == [payloads[0], '0'] and len(published) == 505
+    assert fallback == ['0', '100', '200', '300', '400']
+    assert writer.message_count == 500
+    writer.close()
+    with open(tmp_path / 'bag' / 'bag_0.mcap', 'rb') as stream:
+        read = [(m.data, m.log_time, m.publish_time)
+                for _, _, m in make_reader(stream).iter_messages(log_time_order=False)]
+    assert [d for d, _, _ in read] == payloads
+    assert all(t0 <= lt == pt <= t1 for _, lt, pt in read)
+    assert [lt for _, lt, _ in read] == sorted(lt for _, lt, _ in read)
