@@ -12,8 +12,10 @@ CDR ``data`` bytes and times in integer nanoseconds.
 from dataclasses import dataclass, field
 import io
 import logging
+from operator import itemgetter
 import os
 from pathlib import Path
+import struct
 from typing import Dict, Iterable, Iterator, List, NamedTuple, Optional, Tuple, Union
 
 from lie_regulator_ros.bag import qos as qos_mod
@@ -26,7 +28,7 @@ from lie_regulator_ros.bag.metadata import TopicInfo
 from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import get_chunk_data_stream
 from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 
@@ -162,6 +164,41 @@ def read_contents(path: PathLike) -> McapContents:
     return scan_mcap(path)[0]
 
 
+_RECORD_HEADER = struct.Struct('<BQ')       # opcode, record length
+_MESSAGE_FIELDS = struct.Struct('<HIQQ')    # channel_id, sequence, log_time, publish_time
+_MESSAGE_OPCODE = 0x05
+_ORDER_KEY = itemgetter(0, 1, 2)
+
+
+def _chunk_messages(chunk: Chunk, offset: int, ids: Optional[set], out: list) -> None:
+    """
+    Append (log_time, offset, index, channel_id, publish_time, data) per wanted message.
+
+    The chunk is decompressed and CRC-checked by mcap (``get_chunk_data_stream``); its
+    records are walked with one struct unpack per record instead of mcap's record classes
+    (about 15 Python calls per message, the replay's largest cost after publishing).
+    index = the record's position in the chunk (the order of ties).
+    """
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size)
+    pos = index = 0
+    header, fields = _RECORD_HEADER.unpack_from, _MESSAGE_FIELDS.unpack_from
+    while pos < size:
+        if pos + 9 > size:
+            raise BagError(f'chunk at offset {offset}: record header cut at byte {pos}')
+        opcode, length = header(data, pos)
+        body, pos = pos + 9, pos + 9 + length
+        if pos > size or (opcode == _MESSAGE_OPCODE and length < 22):
+            raise BagError(f'chunk at offset {offset}: record of {length} bytes at byte '
+                           f'{body - 9} exceeds the chunk ({size} bytes)')
+        if opcode == _MESSAGE_OPCODE:
+            channel_id, _sequence, log_time, publish_time = fields(data, body)
+            if ids is None or channel_id in ids:
+                out.append((log_time, offset, index, channel_id, publish_time,
+                            data[body + 22:pos]))
+        index += 1
+
+
 def _iter_chunks_in_time_order(stream: io.BufferedReader, summary: Summary,
                                wanted: Optional[set]) -> Iterator[BagMessage]:
     """
@@ -178,20 +215,20 @@ def _iter_chunks_in_time_order(stream: io.BufferedReader, summary: Summary,
                if ids is None or ids & set(ci.message_index_offsets)]
     indexes.sort(key=lambda ci: (ci.message_start_time, ci.chunk_start_offset))
 
+    names = {cid: (channel.topic, summary.schemas[channel.schema_id].name
+                   if channel.schema_id in summary.schemas else '')
+             for cid, channel in channels.items()}
+
     def read_group(group: list) -> Iterator[BagMessage]:
-        found = []
+        found: list = []
         for ci in group:
             stream.seek(ci.chunk_start_offset + 1 + 8)
-            chunk = Chunk.read(ReadDataStream(stream))
-            for index, record in enumerate(breakup_chunk(chunk, validate_crc=True)):
-                if isinstance(record, Message) and (ids is None or record.channel_id in ids):
-                    found.append((record.log_time, ci.chunk_start_offset, index, record))
-        found.sort(key=lambda item: item[:3])
-        for _t, _offset, _index, record in found:
-            channel = channels[record.channel_id]
-            schema = summary.schemas.get(channel.schema_id)
-            yield BagMessage(channel.topic, schema.name if schema else '', record.data,
-                             record.log_time, record.publish_time)
+            _chunk_messages(Chunk.read(ReadDataStream(stream)), ci.chunk_start_offset, ids,
+                            found)
+        found.sort(key=_ORDER_KEY)
+        for log_time, _offset, _index, channel_id, publish_time, data in found:
+            topic, type_name = names[channel_id]
+            yield BagMessage(topic, type_name, data, log_time, publish_time)
 
     group: list = []
     group_end = -1

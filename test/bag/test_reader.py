@@ -5,6 +5,7 @@ import random
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
+import pytest
 
 from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.bag.writer import BagWriter
@@ -44,3 +45,24 @@ def test_order_equals_mcap_ordered_reader(tmp_path_factory, seed, jitter, chunk_
     assert len(ours) == 600
     some = [(m.topic, m.log_time, m.data) for m in reader.messages(['/a', '/c'])]
     assert some == _mcap_order(path, ['/a', '/c'])
+
+
+def test_chunk_records_cut_or_too_long_raise_bag_error():
+    """A chunk whose records do not fit (no CRC to catch it) is an error naming the chunk."""
+    import struct
+
+    from mcap.records import Chunk
+
+    from lie_regulator_ros.bag.reader import _chunk_messages, BagError
+
+    good = b'\x05' + struct.pack('<QHIQQ', 22 + 3, 1, 0, 5, 6) + b'abc'
+    out = []
+    _chunk_messages(Chunk(compression='', data=good + good, message_start_time=5,
+                          message_end_time=5, uncompressed_crc=0,
+                          uncompressed_size=2 * len(good)), 77, None, out)
+    assert out == [(5, 77, 0, 1, 6, b'abc'), (5, 77, 1, 1, 6, b'abc')]
+    for data in (good + good[:5], good[:-1], b'\x05' + struct.pack('<Q', 3) + b'abc'):
+        chunk = Chunk(compression='', data=data, message_start_time=0, message_end_time=0,
+                      uncompressed_crc=0, uncompressed_size=len(data))
+        with pytest.raises(BagError, match='chunk at offset 77'):
+            _chunk_messages(chunk, 77, None, [])
