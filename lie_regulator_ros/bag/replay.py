@@ -210,6 +210,7 @@ class BagPlayer:
         """
         deadline = None if timeout is None else self._wall() + timeout
         context = getattr(self.node, 'context', None)
+        last_spin = self._wall()
         while not self.done:
             if context is not None and not context.ok():
                 break
@@ -224,7 +225,12 @@ class BagPlayer:
                 wait = min(wait, remaining)
             wait = min(wait, max_sleep)
             if executor is not None:
-                executor.spin_once(timeout_sec=wait)
+                # Behind schedule (the next message is due): publish on, and spin only
+                # every max_sleep (an executor round trip costs ~0.1 ms).
+                now = self._wall()
+                if wait > 0 or now - last_spin >= max_sleep:
+                    executor.spin_once(timeout_sec=wait)
+                    last_spin = now
             elif wait > 0:
                 time.sleep(wait)
         return self.published
