@@ -194,9 +194,9 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
            'step 0 (lets late subscribers such as recorders match first)', low=0.0,
            high=600.0),
         _p('command_timeout', 'double', 0.1,
-           'ROS plant node, real time: a command older than this (s, by its stamp) is no '
-           'longer applied; the plant applies zero (torque or body rate) until a fresh '
-           'one comes; 0 = hold the last command forever', low=0.0, high=1e6),
+           'ROS plant node, real time: after this long (s, plant clock) without a new '
+           'command the plant applies zero (torque or body rate) until one comes; 0 = '
+           'hold the last command forever', low=0.0, high=1e6),
     ),
     'simulation': (
         _p('duration', 'double', 400.0, 'simulated time (s)', low=0.0, low_open=True,

@@ -258,6 +258,22 @@ class BagPlayer:
             else:
                 time.sleep(0.02)
 
+    def wait_for_acks(self, timeout: float) -> bool:
+        """
+        Wait until the reliable subscribers acknowledged everything published (or timeout).
+
+        Destroying a publisher drops what its subscribers have not received yet; call this
+        before :meth:`close` when the last messages matter.  Returns True if all acked.
+        """
+        from rclpy.duration import Duration
+        deadline = self._wall() + timeout
+        pubs = list(self.publishers.values()) + ([self._clock_pub] if self._clock_pub else [])
+        for pub in pubs:
+            left = max(0.0, deadline - self._wall())
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                return False
+        return True
+
     def close(self) -> None:
         """Stop and destroy the publishers and the timer (the node stays)."""
         self.stop()
@@ -270,6 +286,10 @@ class BagPlayer:
         if self._clock_pub is not None:
             self.node.destroy_publisher(self._clock_pub)
             self._clock_pub = None
+
+
+#: replay(): longest wait at the end for the subscribers to acknowledge the last messages.
+ACK_TIMEOUT_S = 2.0
 
 
 def replay(bag: PathLike, rate: float = 1.0, topics: Optional[List[str]] = None,
@@ -313,6 +333,7 @@ def replay(bag: PathLike, rate: float = 1.0, topics: Optional[List[str]] = None,
             return player.published
     finally:
         if player is not None:
+            player.wait_for_acks(ACK_TIMEOUT_S)
             player.close()
         node.destroy_node()
         if own:

@@ -19,8 +19,8 @@ measure and publish; on the command stamped t_k advance by dt
 (:meth:`~lie_regulator_ros.sim.components.SampledPlant.advance`) and publish /clock t_{k+1}.
 Start waits until the endpoints are matched; a steady-clock watchdog re-publishes the
 current step after watchdog_period s without progress.  Real-time: a timer at
-control_period integrates with the latest command held, or with zero once the latest
-command is older than ``command_timeout`` (a dead or stalled regulator; counted in
+control_period integrates with the latest command held, or with zero once no command has
+arrived for ``command_timeout`` (a dead or stalled regulator; counted in
 ``timed_out_periods``, logged on entry and exit).  Messages go out serialised and
 come in raw (:mod:`.cdr`: no rclpy message objects on the per-step path); a malformed
 input is counted in ``malformed`` and dropped.
@@ -99,7 +99,7 @@ class PlantNode(LoopNode):
         self.measured = False      # measurements of step k published
         self.command: np.ndarray = np.zeros(self.group.tangent_dim)
         self.command_timeout_ns = int(round(values['command_timeout'] * 1e9))
-        self._command_ns: Optional[int] = None      # real time: stamp of the held command
+        self._command_ns: Optional[int] = None      # real time: arrival of the held command
         self.timed_out_periods = 0
         self._timed_out = False
         self._dirs: dict[int, list] = {}
@@ -250,9 +250,11 @@ class PlantNode(LoopNode):
         stamp_ns, _, command = sample
         finite = math.isfinite(sum(command))
         if self.timing != LOCKSTEP:
-            if finite and (self._command_ns is None or stamp_ns > self._command_ns):
+            if finite:
+                # Timed by its arrival on the plant's clock: a wrong stamp cannot keep a
+                # command alive (or kill it).
                 self.command = np.array(command)
-                self._command_ns = stamp_ns
+                self._command_ns = self.get_clock().now().nanoseconds
             return
         k = self.steps.step_of_ns(stamp_ns)
         if k != self.k or not self.measured or self.finished:

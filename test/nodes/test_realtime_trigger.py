@@ -9,6 +9,8 @@ new Imu since the last one is a skipped tick; a stale input is a safe hold from 
 only.  The watchdog ticks every control period, but at 1 kHz every 10 ms.
 """
 
+import math
+
 from geometry_msgs.msg import Vector3Stamped
 import pytest
 from rclpy.parameter import Parameter
@@ -137,20 +139,19 @@ def test_realtime_plant_applies_zero_after_the_command_timeout(ros_context, time
                                            Parameter('command_timeout', value=timeout)])
     plant._timer.cancel()
     writer = cdr.command_writer(WrenchStamped, 'base_link')
+    far_future = (2**31 - 1, 0)            # a wrong stamp (year 2038): no effect
     try:
-        t0 = 5_000_000_000
-        assert plant.applied_command(t0).tolist() == [0.0, 0.0, 0.0]   # none yet
-        plant._on_command(writer.encode(*cdr.split_stamp(t0), (0.1, -0.2, 0.3)))
+        assert plant.applied_command(_now(plant)).tolist() == [0.0, 0.0, 0.0]   # none yet
+        plant._on_command(writer.encode(*far_future, (0.1, -0.2, 0.3)))
+        t0 = _now(plant)
         assert plant.applied_command(t0 + 50_000_000).tolist() == [0.1, -0.2, 0.3]
-        plant._on_command(writer.encode(*cdr.split_stamp(t0 - 1), (9.0, 9.0, 9.0)))
-        assert plant.applied_command(t0 + 60_000_000).tolist() == [0.1, -0.2, 0.3]  # older
-        late = plant.applied_command(t0 + 150_000_000).tolist()
+        plant._on_command(writer.encode(*far_future, (math.nan, 9.0, 9.0)))  # ignored
+        late = plant.applied_command(_now(plant) + 150_000_000).tolist()
         if timeout > 0.0:
             assert late == [0.0, 0.0, 0.0] and plant.timed_out_periods == 1
         else:
             assert late == [0.1, -0.2, 0.3] and plant.timed_out_periods == 0
-        t1 = t0 + 160_000_000
-        plant._on_command(writer.encode(*cdr.split_stamp(t1), (0.0, 0.5, 0.0)))
-        assert plant.applied_command(t1 + 1_000_000).tolist() == [0.0, 0.5, 0.0]
+        plant._on_command(writer.encode(0, 0, (0.0, 0.5, 0.0)))   # stamp zero: fresh too
+        assert plant.applied_command(_now(plant) + 1_000_000).tolist() == [0.0, 0.5, 0.0]
     finally:
         plant.destroy_node()
