@@ -268,7 +268,7 @@ class Recorder(Node):
         self._subs: Dict[str, Any] = {}
         self._tap_nodes: set = set()                     # (namespace, name) of tapped nodes
         self._tap_candidates: Dict[str, List[Any]] = {}  # topic -> their publishers
-        self._tapped: Dict[str, List[Any]] = {}          # topic -> [(publisher, publish)]
+        self._tapped: Dict[str, List[Any]] = {}          # topic -> [(publisher, own wrapper)]
         self._warned: set = set()
         self._dropped = 0
         try:
