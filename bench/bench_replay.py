@@ -220,7 +220,9 @@ def run(quick: bool) -> dict:
                 f"Replay --rate 2 vs --rate 1, bag {label}: {first['published']} messages "
                 f"over {first['bag_duration_s']:.2f} s",
                 f'rate 2: {harness.fmt_s(t2)}, rate 1: {harness.fmt_s(t1)} '
-                f'(T2/T1 = {ratio:.3f}; {lost} lost)',
+                f'(T2/T1 = {ratio:.3f}; {lost} lost); rate 2 asks '
+                f"{2 * first['published'] / first['bag_duration_s'] / 1e3:.1f} k messages/s, "
+                f"the player gave {first['published'] / t2 / 1e3:.1f} k/s",
                 f"ideal {harness.fmt_s(first['bag_duration_s'] / 2)} / "
                 f"{harness.fmt_s(first['bag_duration_s'])}", None,
                 f'T2/T1 in [{RATIO_LOW}, {RATIO_HIGH}]', RATIO_LOW <= ratio <= RATIO_HIGH,
@@ -234,7 +236,10 @@ def run(quick: bool) -> dict:
         f'({cpu_per_step_us / 13:.0f} us per recorded message).',
         'Replay timing is BagPlayer.run() to an in-process raw subscriber of every topic '
         '(keep_all, on its own EventsExecutor, drained and counted after the run; discovery '
-        'off); the ideal is the bag duration / rate.',
+        'off); the ideal is the bag duration / rate.  A lockstep bag is recorded as fast '
+        'as the loop runs, so its rate 2 asks twice the loop\'s message rate: beyond the '
+        'player\'s throughput (rclpy\'s raw publish alone takes 13-17 us per message here) '
+        'the replay is throughput-bound, not paced.',
     ]
     return harness.result(NAME, quick, rows, details, notes=notes)
 

@@ -213,18 +213,16 @@ class _ChunkAppender:
                 entry.packed = bytearray()
             entry.packed += run
             totals[channel_id] += counts[channel_id]
-        if builder.num_messages == 0:
-            builder.message_start_time = low
-        else:
-            builder.message_start_time = min(builder.message_start_time, low)
-        builder.message_end_time = max(builder.message_end_time, high)
-        builder.num_messages += n
-        if stats.message_count == 0:
-            stats.message_start_time = low
-        else:
-            stats.message_start_time = min(stats.message_start_time, low)
-        stats.message_end_time = max(stats.message_end_time, high)
-        stats.message_count += n
+        _add_messages(builder, 'num_messages', n, low, high)
+        _add_messages(stats, 'message_count', n, low, high)
+
+
+def _add_messages(record: Any, count: str, n: int, low: int, high: int) -> None:
+    """Count n messages with log times in [low, high] in a chunk builder or statistics."""
+    first = getattr(record, count) == 0
+    record.message_start_time = low if first else min(record.message_start_time, low)
+    record.message_end_time = max(record.message_end_time, high)
+    setattr(record, count, getattr(record, count) + n)
 
 
 def _no_op() -> None:
