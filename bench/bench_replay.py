@@ -6,8 +6,8 @@ Benchmark: bag replay at ``--rate 1`` and ``--rate 2``, and the recorder's cost 
   set-up), interleaved pairs, the demo's own ``steps/s`` line; medians.
 * Replay: the bag of the first recorded demo is replayed with
   :class:`lie_regulator_ros.bag.replay.BagPlayer` (what ``lie-regulator replay`` runs) to an
-  in-process raw subscriber of every topic (keep_all, on its own executor, drained and
-  counted after the run), at rates 1 and 2 (interleaved repetitions), timing
+  in-process raw subscriber of every topic (keep_all, on its own executor in its own
+  thread, taking the messages as they come, counted after the run), at rates 1 and 2 (interleaved repetitions), timing
   :meth:`BagPlayer.run`. Two timelines of the same messages: as recorded (the
   lockstep demo runs several times faster than real time, so the messages come at several
   thousand per second) and re-timed to the simulated time (log time = the step stamp, what
@@ -26,6 +26,7 @@ import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from typing import Optional
 
@@ -112,9 +113,11 @@ def time_replay(bag: Path, rate: float, domain: int) -> dict:
     finally:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = saved or 'LOCALHOST'
     executor = make_executor(context, 'events')
-    # The sink has its own executor, spun only after the run: during the run it costs the
-    # player what a subscriber in another process would (delivery into its keep_all reader
-    # history), not a share of the player's thread (a lockstep bag holds ~15k messages/s).
+    # The sink takes the messages as they come, on its own executor in its own thread (a
+    # subscriber that keeps up).  Left untaken, its keep_all history would make every
+    # publish slower as it grows (17 us per message at first, 60 us beyond ~5000 unread in a
+    # micro-benchmark, against 3.5 us into a keep_last reader): the player would be timed
+    # against the sink's backlog.
     sink_executor = make_executor(context, 'events')
     node = rclpy.create_node('bench_player', context=context)
     sink = rclpy.create_node('bench_sink', context=context)
@@ -133,9 +136,19 @@ def time_replay(bag: Path, rate: float, domain: int) -> dict:
         sink_executor.add_node(sink)
         player.wait_for_subscribers(10.0, executor=executor)
         duration_s = player.reader.metadata.duration / 1e9
+        stop = threading.Event()
+
+        def drain() -> None:
+            while not stop.is_set():
+                sink_executor.spin_once(timeout_sec=0.005)
+
+        sink_thread = threading.Thread(target=drain, daemon=True)
+        sink_thread.start()
         t0 = time.perf_counter()
         published = player.run(executor=executor)
         wall = time.perf_counter() - t0
+        stop.set()
+        sink_thread.join(timeout=5.0)
         deadline = time.monotonic() + 10.0
         while received[0] < published and time.monotonic() < deadline:
             sink_executor.spin_once(timeout_sec=0.01)
@@ -235,11 +248,10 @@ def run(quick: bool) -> dict:
         f'the recorder costs {cpu_per_step_us:.0f} us of CPU per step '
         f'({cpu_per_step_us / 13:.0f} us per recorded message).',
         'Replay timing is BagPlayer.run() to an in-process raw subscriber of every topic '
-        '(keep_all, on its own EventsExecutor, drained and counted after the run; discovery '
-        'off); the ideal is the bag duration / rate.  A lockstep bag is recorded as fast '
-        'as the loop runs, so its rate 2 asks twice the loop\'s message rate: beyond the '
-        'player\'s throughput (rclpy\'s raw publish alone takes 13-17 us per message here) '
-        'the replay is throughput-bound, not paced.',
+        '(keep_all, on its own EventsExecutor in its own thread, taking the messages as '
+        'they come, counted after the run; discovery off); the ideal is the bag duration / '
+        'rate.  A lockstep bag is recorded as fast as the loop runs, so its rate 2 asks '
+        'twice the loop\'s message rate; the row gives what the player delivered.',
     ]
     return harness.result(NAME, quick, rows, details, notes=notes)
 
