@@ -10,9 +10,10 @@ Benchmark: bag replay at ``--rate 1`` and ``--rate 2``, and the recorder's cost 
   thread, taking the messages as they come, counted after the run), at rates 1 and 2
   (interleaved repetitions), timing :meth:`BagPlayer.run`. Two timelines of the same
   messages: as recorded (the lockstep demo runs several times faster than real time, so the
-  messages come at several thousand per second) and re-timed to the simulated time (log time = the step stamp, what
-  a real-time 100 Hz loop records: 1300 messages/s), the first 10 s of it. Reported: wall
-  time per rate, the ratio T(rate 2) / T(rate 1) (ideal 0.5) and the delivered count.
+  messages come at several thousand per second) and re-timed to the simulated time (log
+  time = the step stamp, what a real-time 100 Hz loop records: 1300 messages/s), the first
+  10 s of it. Reported: wall time per rate, the ratio T(rate 2) / T(rate 1) (ideal 0.5)
+  and the delivered count.
 
 ROS runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` on ``$ROS_DOMAIN_ID`` (default
 37); the replay context with discovery off (its publishers and the sink share one
