@@ -27,7 +27,6 @@ rmw accepts).  test/nodes/test_cdr.py compares both directions with rclpy's seri
 import struct
 from typing import Any, Optional, Sequence
 
-from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import TwistStamped
 from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
@@ -317,7 +316,6 @@ def command_writer(msg_type: Any, frame_id: str) -> StampedWriter:
 
 #: Readers of the loop's inputs (stamp_ns, frame_id, (x, y, z)).
 READ_VECTOR3 = StampedReader(Vector3Stamped, 'vector', 3)
-READ_QUATERNION = StampedReader(QuaternionStamped, 'quaternion', 4, 0, 4)
 READ_IMU_RATE = StampedReader(Imu, 'angular_velocity', IMU_DOUBLES, IMU_ANGULAR_VELOCITY)
 READ_TORQUE = StampedReader(WrenchStamped, 'wrench.torque', 6, 3)
 READ_BODY_RATE = StampedReader(TwistStamped, 'twist.angular', 6, 3)
