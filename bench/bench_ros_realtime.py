@@ -37,12 +37,20 @@ computation), under the same monitor, with message objects and (``--serialized``
 serialised messages and raw subscriptions as the package's nodes use.  ROS runs with
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on domains 92 (500 Hz), 93 (1 kHz), 98 (floor) and
 99 (serialised floor).
+
+The machine's floor, without ROS: ``cyclictest`` (rt-tests, the standard Linux timer
+latency test; ``apt install rt-tests``) wakes one SCHED_FIFO thread per CPU every 1 ms for
+``CYCLICTEST_S`` on the otherwise idle machine; a wake-up at least one period late is a
+missed period by the nodes' own rule (RealtimeTicker).  Every window also reports the CPU
+time the hypervisor took from this VM (``steal`` of /proc/stat), which no process here
+can avoid.  Without cyclictest the row says so and the rest runs.
 """
 
 import math
 import os
 from pathlib import Path
 import re
+import shutil
 import signal
 import struct
 import subprocess
@@ -58,6 +66,8 @@ RATES = ((500, 0.002, 92), (1000, 0.001, 93))
 DOMAIN_FLOOR, DOMAIN_SERIALIZED_FLOOR = 98, 99
 WARMUP_S = 2.0
 TARGET_P99_S = 1e-3
+CYCLICTEST_S = 10.0
+CYCLICTEST_PRIORITY = 80
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 EXECUTABLES = ('exosystem_node', 'plant_node', 'regulator_node')
@@ -73,6 +83,79 @@ def proc_cpu_s(pid: int) -> float:
     text = Path(f'/proc/{pid}/stat').read_text()
     fields = text.rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK
+
+
+def cpu_ticks() -> tuple[int, int]:
+    """Return (steal, total) clock ticks of all CPUs from the 'cpu' line of /proc/stat."""
+    fields = [int(x) for x in Path('/proc/stat').read_text().split('\n', 1)[0].split()[1:]]
+    # user nice system idle iowait irq softirq steal [guest guest_nice, counted in user]
+    return fields[7], sum(fields[:8])
+
+
+def steal_fraction(before: tuple[int, int], after: tuple[int, int]) -> float:
+    """Return the share of CPU time stolen by the hypervisor between two cpu_ticks()."""
+    total = after[1] - before[1]
+    return (after[0] - before[0]) / total if total > 0 else math.nan
+
+
+def parse_cyclictest(text: str, period_us: int) -> dict:
+    """
+    Summarise ``cyclictest -q -h N`` output: per thread max latency and late wake-ups.
+
+    The histogram lines are '<latency us> <count thread 0> <count thread 1> ...'; a
+    wake-up at least one period late (>= period_us) is a missed period, >= half a period
+    is reported as well.
+    """
+    late: list[int] = []
+    half: list[int] = []
+    samples: list[int] = []
+    for line in text.splitlines():
+        if line.startswith('#') or not line.strip():
+            continue
+        cols = [int(x) for x in line.split() if x.isdigit()]
+        if len(cols) != len(line.split()) or len(cols) < 2:
+            raise ValueError(f'cyclictest output not understood: {line[:100]!r}')
+        if not late:
+            late, half, samples = [0] * (len(cols) - 1), [0] * (len(cols) - 1), \
+                [0] * (len(cols) - 1)
+        for i, count in enumerate(cols[1:]):
+            samples[i] += count
+            if cols[0] >= period_us:
+                late[i] += count
+            if cols[0] >= period_us // 2:
+                half[i] += count
+    found = re.search(r'^# Max Latencies:(.*)$', text, re.M)
+    overflows = re.search(r'^# Histogram Overflows:(.*)$', text, re.M)
+    if found is None or not samples:
+        raise ValueError(f'cyclictest output not understood: {text[-300:]!r}')
+    over = [int(x) for x in overflows.group(1).split()] if overflows else [0] * len(late)
+    return {'max_us': [int(x) for x in found.group(1).split()],
+            'missed_periods': [a + b for a, b in zip(late, over)],
+            'late_half_period': [a + b for a, b in zip(half, over)],
+            'wakeups': [a + b for a, b in zip(samples, over)]}
+
+
+def machine_floor(seconds: float, period_s: float = 0.001) -> dict:
+    """Run cyclictest (one SCHED_FIFO thread per CPU, period_s) for `seconds`; summarise."""
+    exe = shutil.which('cyclictest')
+    if exe is None:
+        return {'available': False, 'reason': 'cyclictest not installed (apt install rt-tests)'}
+    period_us = int(round(period_s * 1e6))
+    loops = int(round(seconds / period_s))
+    cmd = [exe, '-m', '-q', '-a', '-t', str(os.cpu_count() or 1),
+           '-p', str(CYCLICTEST_PRIORITY), '-i', str(period_us), '-l', str(loops),
+           '-h', str(20 * period_us)]
+    ticks0 = cpu_ticks()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60,
+                          stdin=subprocess.DEVNULL)
+    steal = steal_fraction(ticks0, cpu_ticks())
+    if proc.returncode != 0:
+        return {'available': False, 'reason': f'cyclictest failed ({proc.returncode}): '
+                f'{(proc.stderr or proc.stdout)[-300:]}', 'command': cmd}
+    out = parse_cyclictest(proc.stdout, period_us)
+    out.update(available=True, command=cmd, seconds=seconds, period_s=period_s,
+               steal_fraction=steal)
+    return out
 
 
 def _cdr_stamp_ns(data: bytes) -> int:
@@ -247,9 +330,11 @@ def run_rate(hz: int, dt: float, domain: int, window_s: float,
         spin(WARMUP_S)
         cpu0 = {exe: proc_cpu_s(p.pid) for exe, p in procs.items()}
         self0, wall0, unix0 = time.process_time(), time.monotonic(), time.time()
+        ticks0 = cpu_ticks()
         monitor.recording = True
         spin(window_s)
         monitor.recording = False
+        steal = steal_fraction(ticks0, cpu_ticks())
         wall = time.monotonic() - wall0
         unix1 = time.time()
         cpu = {exe: (proc_cpu_s(p.pid) - cpu0[exe]) / wall for exe, p in procs.items()}
@@ -308,7 +393,7 @@ def run_rate(hz: int, dt: float, domain: int, window_s: float,
                                            ('steps', 'missed_periods', 'skipped_ticks',
                                             'stale', 'holds', 'state')},
                    'node_totals_whole_run': own},
-        'cpu_fraction_of_one_core': cpu,
+        'cpu_fraction_of_one_core': cpu, 'steal_fraction': steal,
     }
 
 
@@ -342,9 +427,26 @@ def _rows(res: dict, label: str, target: bool) -> list:
             missed=missed),
         harness.row(
             f'ROS real-time loop at {hz} Hz{label}: CPU per process (% of one core)',
-            ', '.join(f"{k.replace('_node', '')} {v:.0%}" for k, v in cpu.items()),
-            '-', None, 'report', None, **cpu),
+            ', '.join(f"{k.replace('_node', '')} {v:.0%}" for k, v in cpu.items())
+            + f"; CPU time the hypervisor stole from the VM: {res['steal_fraction']:.1%}",
+            '-', None, 'report', None, steal_fraction=res['steal_fraction'], **cpu),
     ]
+
+
+def _floor_row(floor: dict) -> dict:
+    metric = (f'Machine floor without ROS: cyclictest, one SCHED_FIFO (priority '
+              f'{CYCLICTEST_PRIORITY}) C thread per CPU woken every 1 ms, '
+              f'{CYCLICTEST_S:g} s on the idle machine')
+    if not floor['available']:
+        return harness.row(metric, floor['reason'], '-', None, 'report', None)
+    per = ', '.join(f'{m} of {n}' for m, n in zip(floor['missed_periods'], floor['wakeups']))
+    return harness.row(
+        metric,
+        f"wake-ups >= 1 period late (missed periods): {per}; max latency "
+        + ' / '.join(harness.fmt_us(x) for x in floor['max_us'])
+        + f"; hypervisor steal {floor['steal_fraction']:.1%}",
+        '-', None, 'report', None, missed_periods=floor['missed_periods'],
+        max_us=floor['max_us'], steal_fraction=floor['steal_fraction'])
 
 
 def run(quick: bool) -> dict:
@@ -355,7 +457,12 @@ def run(quick: bool) -> dict:
     # Fast DDS cost for the same messages between three processes on this machine).
     plan.append((1000, 0.001, DOMAIN_FLOOR, window, 'floor'))
     plan.append((1000, 0.001, DOMAIN_SERIALIZED_FLOOR, window, 'serialized_floor'))
-    results, rows = [], []
+    # What the machine allows any 1 kHz timer, measured first while nothing else runs.
+    floor = machine_floor(CYCLICTEST_S / 2 if quick else CYCLICTEST_S)
+    _log('machine floor (cyclictest): ' + (
+        f"missed {floor['missed_periods']} of {floor['wakeups']}, max {floor['max_us']} us, "
+        f"steal {floor['steal_fraction']:.1%}" if floor['available'] else floor['reason']))
+    results, rows = [], [_floor_row(floor)]
     for hz, dt, domain, win, kind in plan:
         res = run_rate(hz, dt, domain, win, kind=kind)
         lat, m = res['latency'], res['missed']
@@ -363,7 +470,8 @@ def run(quick: bool) -> dict:
              f"p99 {lat['p99_us']:.0f} us, max {lat['max_us']:.0f} us; missed plant "
              f"{m['plant_from_imu_stamps']}, exosystem {m['exosystem_from_reference_stamps']}, "
              f"regulator {m['regulator_unused_imu_samples']}; CPU "
-             + ', '.join(f'{k} {v:.0%}' for k, v in res['cpu_fraction_of_one_core'].items()))
+             + ', '.join(f'{k} {v:.0%}' for k, v in res['cpu_fraction_of_one_core'].items())
+             + f"; steal {res['steal_fraction']:.1%}")
         results.append(res)
         label = {'floor': ' (floor: the rclpy ping-pong in real time, no computation)',
                  'serialized_floor': ' (serialised floor: the same ping-pong with '
@@ -379,7 +487,14 @@ def run(quick: bool) -> dict:
         'samples never answered by a command); the nodes\' own counters (whole run) are in '
         'the JSON.',
     ]
-    return harness.result(NAME, quick, rows, {'rates': results}, notes=notes)
+    notes.append(
+        'Machine floor: cyclictest (rt-tests) -m -a -t <cpus> -p '
+        f'{CYCLICTEST_PRIORITY} -i 1000 -h 20000: one SCHED_FIFO thread per CPU, memory '
+        'locked, woken every 1 ms by clock_nanosleep; a wake-up >= 1 ms late is a missed '
+        "period by the nodes' rule. steal = the steal share of /proc/stat over the window "
+        '(time the hypervisor ran something else while this VM wanted the CPU).')
+    return harness.result(NAME, quick, rows, {'rates': results, 'machine_floor': floor},
+                          notes=notes)
 
 
 def main(argv: Optional[list] = None) -> int:

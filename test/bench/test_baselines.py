@@ -10,9 +10,7 @@ The benchmark baselines compute the same thing as the package (so the comparison
 * bench/run_all.py: every registered benchmark exists and the table renders.
 """
 
-import importlib
 from pathlib import Path
-import sys
 
 import numpy as np
 import pytest
@@ -25,21 +23,15 @@ from lie_regulator_ros.control.theorem1 import Gains, theorem1_law
 from lie_regulator_ros.lie import so3 as so3_group
 from lie_regulator_ros.sim.closed_loop import simulate
 
+from . import bench_module
+
 REPO = Path(__file__).resolve().parents[2]
-BENCH = REPO / 'bench'
 SCENARIO = REPO / 'config' / 'paper_so3_backstepping.yaml'
 TOL = 1e-12
 
 
-def _bench_module(name: str):
-    """Import bench/<name>.py (bench/ is a scripts directory, not a package)."""
-    if str(BENCH) not in sys.path:
-        sys.path.insert(0, str(BENCH))
-    return importlib.import_module(name)
-
-
-bt = _bench_module('baseline_transcription')
-harness = _bench_module('harness')
+bt = bench_module('baseline_transcription')
+harness = bench_module('harness')
 
 
 @pytest.fixture(scope='module')
@@ -112,7 +104,7 @@ def test_theorem1_transcription_equals_package():
 
 
 def test_ivp_closed_loop_matches_package_simulation(scenario):
-    bi = _bench_module('baseline_ivp')
+    bi = bench_module('baseline_ivp')
     final_ivp, _sol = bi.solve(scenario, 1.0)
     traj = simulate(scenario, duration=1.0, dt=0.0025, mode='continuous')
     final = {k: traj.states[k][-1] for k in ('X', 'X_d', 'rate', 'delta')}
@@ -122,13 +114,13 @@ def test_ivp_closed_loop_matches_package_simulation(scenario):
 
 
 def test_ivp_rhs_rejects_a_kinematic_scenario():
-    bi = _bench_module('baseline_ivp')
+    bi = bench_module('baseline_ivp')
     with pytest.raises(ValueError, match='rigid_body'):
         bi.closed_loop_rhs(load_scenario(REPO / 'config' / 'paper_so3_kinematic.yaml'))
 
 
 def test_monte_carlo_batched_equals_loop(scenario):
-    mc = _bench_module('bench_monte_carlo')
+    mc = bench_module('bench_monte_carlo')
     poses = mc.initial_poses(3)
     _wall, loop = mc.loop_baseline(scenario, poses, 0.05, 0.01, full_state=True)
     _wall, loop_false = mc.loop_baseline(scenario, poses, 0.05, 0.01, full_state=False)
@@ -140,9 +132,9 @@ def test_monte_carlo_batched_equals_loop(scenario):
 
 
 def test_registry_and_table():
-    run_all = _bench_module('run_all')
+    run_all = bench_module('run_all')
     for bench in run_all.BENCHMARKS:
-        module = _bench_module(f'bench_{bench.name}')
+        module = bench_module(f'bench_{bench.name}')
         assert callable(module.run) and callable(module.main)
         assert module.NAME == bench.name
     rows = [harness.row('m1', '1 us', '5 us', 5.0, '>= 5x', True),

@@ -9,27 +9,18 @@ steps), and hold the same subscriptions (types, QoS), so that the floor differs 
 loop only by the computation.
 """
 
-import importlib
 import os
-from pathlib import Path
-import sys
 
-BENCH = Path(__file__).resolve().parents[2] / 'bench'
+from . import bench_module
+
 STEPS = 250
 DOMAIN = 97
 
 
-def _bench_module(name: str):
-    """Import bench/<name>.py (bench/ is a scripts directory, not a package)."""
-    if str(BENCH) not in sys.path:
-        sys.path.insert(0, str(BENCH))
-    return importlib.import_module(name)
-
-
 def _run(kind: str) -> tuple[dict, dict, int]:
     """Run `kind` ('loop', 'floor', 'serialized_floor') STEPS steps; return counts, graph."""
-    lockstep = _bench_module('bench_ros_lockstep')
-    pingpong = _bench_module('ros_pingpong')
+    lockstep = bench_module('bench_ros_lockstep')
+    pingpong = bench_module('ros_pingpong')
     with lockstep.session(kind, 'events', DOMAIN, steps=STEPS) as s:
         nodes, plant = s['nodes'], s['plant']
         counts = pingpong.count_publications(nodes)
@@ -67,8 +58,8 @@ def test_realtime_pingpong_has_the_loops_graph():
     from lie_regulator_ros.nodes.plant_node import PlantNode
     from lie_regulator_ros.nodes.regulator_node import RegulatorNode
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    pingpong = _bench_module('ros_pingpong')
-    harness = _bench_module('harness')
+    pingpong = bench_module('ros_pingpong')
+    harness = bench_module('harness')
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=DOMAIN)
     nodes = []
