@@ -5,19 +5,21 @@ Benchmark: bag replay at ``--rate 1`` and ``--rate 2``, and the recorder's cost 
   without ``--no-record`` as subprocesses (the user's command, each with its own Fast DDS
   set-up), interleaved pairs, the demo's own ``steps/s`` line; medians.
 * Replay: the bag of the first recorded demo is replayed with
-  :class:`lie_regulator_ros.bag.replay.BagPlayer` (what ``lie-regulator replay`` runs) to an
-  in-process raw subscriber of every topic (keep_all, on its own executor in its own
-  thread, taking the messages as they come, counted after the run), at rates 1 and 2
-  (interleaved repetitions), timing :meth:`BagPlayer.run`. Two timelines of the same
-  messages: as recorded (the lockstep demo runs several times faster than real time, so the
-  messages come at several thousand per second) and re-timed to the simulated time (log
+  :class:`lie_regulator_ros.bag.replay.BagPlayer` (what ``lie-regulator replay`` runs) at
+  rates 1 and 2 (interleaved repetitions), timing :meth:`BagPlayer.run`, to a raw
+  subscriber of every topic (reliable, keep_all, EventsExecutor, counting) in another
+  process (bench/replay_sink.py: how replayed messages reach a user's nodes; this row
+  is judged) and, for comparison, in the player's process (own executor and thread,
+  taking the messages as they come; it shares the player's GIL). Two timelines of the same
+  messages: as recorded (the lockstep demo runs many times faster than real time, so the
+  messages come at tens of thousands per second) and re-timed to the simulated time (log
   time = the step stamp, what a real-time 100 Hz loop records: 1300 messages/s), the first
   10 s of it. Reported: wall time per rate, the ratio T(rate 2) / T(rate 1) (ideal 0.5)
   and the delivered count.
 
 ROS runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` on ``$ROS_DOMAIN_ID`` (default
-37); the replay context with discovery off (its publishers and the sink share one
-participant, nobody else sees the stream).
+37); with the in-process subscriber the replay context has discovery off (its publishers
+and the sink share one participant, nobody else sees the stream).
 """
 
 import os
@@ -99,29 +101,70 @@ def retime_to_stamps(bag: Path, out: Path, window_s: float) -> dict:
     return {'messages': count, 'duration_s': window_s}
 
 
-def time_replay(bag: Path, rate: float, domain: int) -> dict:
-    """Replay ``bag`` at ``rate`` to an in-process sink; return wall time and counts."""
+class ProcessSink:
+    """The subscriber of bench/replay_sink.py in its own process (as a user's nodes are)."""
+
+    def __init__(self, bag: Path, domain: int) -> None:
+        """Start it on `domain` and wait until its subscriptions exist."""
+        env = dict(_env(), ROS_DOMAIN_ID=str(domain))
+        self.proc = subprocess.Popen(
+            [sys.executable, str(harness.BENCH_DIR / 'replay_sink.py'), str(bag)], env=env,
+            cwd=str(harness.REPO_DIR), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            text=True)
+        line = self.proc.stdout.readline()
+        if line.strip() != 'ready':
+            self.close()
+            raise RuntimeError(f'replay sink did not start: {line!r}')
+
+    def received(self, expected: int) -> int:
+        """Return what arrived since the last call (waiting up to 10 s for `expected`)."""
+        self.proc.stdin.write(f'expect {expected}\n')
+        self.proc.stdin.flush()
+        return int(self.proc.stdout.readline().split()[1])
+
+    def close(self) -> None:
+        """Stop the process."""
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.write('quit\n')
+                self.proc.stdin.flush()
+                self.proc.wait(timeout=10)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.kill()
+                self.proc.wait()
+
+
+def time_replay(bag: Path, rate: float, domain: int,
+                sink: Optional[ProcessSink] = None) -> dict:
+    """
+    Replay ``bag`` at ``rate``; return wall time and counts.
+
+    To `sink` (a :class:`ProcessSink` on `domain`) if given, else to an in-process sink
+    (discovery off).
+    """
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.task import Future
     from lie_regulator_ros.bag.replay import BagPlayer
     from lie_regulator_ros.bag.rostypes import import_message_type
     from lie_regulator_ros.nodes.common import make_executor
     saved = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
+    if sink is None:
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
     context = rclpy.Context()
     try:
         rclpy.init(context=context, domain_id=domain)
     finally:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = saved or 'LOCALHOST'
     executor = make_executor(context, 'events')
-    # The sink takes the messages as they come, on its own executor in its own thread (a
-    # subscriber that keeps up).  Left untaken, its keep_all history would make every
-    # publish slower as it grows (17 us per message at first, 60 us beyond ~5000 unread in a
-    # micro-benchmark, against 3.5 us into a keep_last reader): the player would be timed
-    # against the sink's backlog.
-    sink_executor = make_executor(context, 'events')
+    # The in-process sink takes the messages as they come, on its own executor in its own
+    # thread (a subscriber that keeps up).  Left untaken, its keep_all history would make
+    # every publish slower as it grows (17 us per message at first, 60 us beyond ~5000
+    # unread in a micro-benchmark, against 3.5 us into a keep_last reader): the player
+    # would be timed against the sink's backlog.
+    sink_executor = make_executor(context, 'events') if sink is None else None
     node = rclpy.create_node('bench_player', context=context)
-    sink = rclpy.create_node('bench_sink', context=context)
+    sink_node = rclpy.create_node('bench_sink', context=context) if sink is None else None
     received = [0]
 
     def count(_data: bytes) -> None:
@@ -129,13 +172,19 @@ def time_replay(bag: Path, rate: float, domain: int) -> dict:
 
     try:
         player = BagPlayer(node, bag, rate=rate, clock_frequency=100.0)
-        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
-        for topic, pub in player.publishers.items():
-            sink.create_subscription(import_message_type(player.reader.topics[topic].type),
-                                     topic, count, qos, raw=True)
         executor.add_node(node)
-        sink_executor.add_node(sink)
-        player.wait_for_subscribers(10.0, executor=executor)
+        if sink_node is not None:
+            qos = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                             reliability=ReliabilityPolicy.RELIABLE)
+            for topic in player.publishers:
+                sink_node.create_subscription(
+                    import_message_type(player.reader.topics[topic].type), topic, count, qos,
+                    raw=True)
+            sink_executor.add_node(sink_node)
+        if not player.wait_for_subscribers(10.0, executor=executor):
+            raise RuntimeError('replay sink not matched within 10 s')
+        if sink is not None:        # let the reliable endpoints finish matching
+            executor.spin_until_future_complete(Future(), timeout_sec=0.5)
         duration_s = player.reader.metadata.duration / 1e9
         stop = threading.Event()
 
@@ -144,25 +193,62 @@ def time_replay(bag: Path, rate: float, domain: int) -> dict:
                 sink_executor.spin_once(timeout_sec=0.005)
 
         sink_thread = threading.Thread(target=drain, daemon=True)
-        sink_thread.start()
+        if sink_executor is not None:
+            sink_thread.start()
+        cpu0 = harness.proc_cpu_s(sink.proc.pid) if sink is not None else 0.0
         t0 = time.perf_counter()
         published = player.run(executor=executor)
         wall = time.perf_counter() - t0
-        stop.set()
-        sink_thread.join(timeout=5.0)
-        deadline = time.monotonic() + 10.0
-        while received[0] < published and time.monotonic() < deadline:
-            sink_executor.spin_once(timeout_sec=0.01)
+        sink_cpu = None
+        if sink is not None:
+            sink_cpu = (harness.proc_cpu_s(sink.proc.pid) - cpu0) / wall
+            received[0] = sink.received(published)
+        else:
+            stop.set()
+            sink_thread.join(timeout=5.0)
+            deadline = time.monotonic() + 10.0
+            while received[0] < published and time.monotonic() < deadline:
+                sink_executor.spin_once(timeout_sec=0.01)
         player.close()
         return {'rate': rate, 'wall_s': wall, 'bag_duration_s': duration_s,
                 'ideal_s': duration_s / rate, 'published': published,
-                'received': received[0]}
+                'received': received[0], 'sink': 'process' if sink else 'in-process',
+                'sink_cpu_fraction_during_run': sink_cpu}
     finally:
         executor.shutdown(timeout_sec=1.0)
-        sink_executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
-        sink.destroy_node()
+        if sink_node is not None:
+            sink_executor.shutdown(timeout_sec=1.0)
+            sink_node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def _replay_row(label: str, where: str, runs: dict) -> dict:
+    """Return the table row of the rate 1 / rate 2 runs of one bag and subscriber."""
+    t1 = harness.median([r['wall_s'] for r in runs[1.0]])
+    t2 = harness.median([r['wall_s'] for r in runs[2.0]])
+    ratio = t2 / t1
+    first = runs[1.0][0]
+    lost = sum(r['published'] - r['received'] for rs in runs.values() for r in rs)
+    sink_cpu = (harness.median([r['sink_cpu_fraction_during_run'] for r in runs[2.0]])
+                if where == 'process' else None)
+    judged = where == 'process'
+    place = ('in another process, as `lie-regulator replay` serves nodes' if judged else
+             'in the player\'s process (own thread, sharing its GIL)')
+    return harness.row(
+        f"Replay --rate 2 vs --rate 1, bag {label}: {first['published']} messages over "
+        f"{first['bag_duration_s']:.2f} s, to a subscriber {place}",
+        f'rate 2: {harness.fmt_s(t2)}, rate 1: {harness.fmt_s(t1)} (T2/T1 = {ratio:.3f}; '
+        f"{lost} lost); rate 2 asks "
+        f"{2 * first['published'] / first['bag_duration_s'] / 1e3:.1f} k messages/s, the "
+        f"player gave {first['published'] / t2 / 1e3:.1f} k/s"
+        + (f"; the subscriber's process used {sink_cpu:.0%} of a core at rate 2"
+           if sink_cpu is not None else ''),
+        f"ideal {harness.fmt_s(first['bag_duration_s'] / 2)} / "
+        f"{harness.fmt_s(first['bag_duration_s'])}", None,
+        f'T2/T1 in [{RATIO_LOW}, {RATIO_HIGH}], 0 lost' if judged else 'report',
+        (RATIO_LOW <= ratio <= RATIO_HIGH and lost == 0) if judged else None,
+        t1_s=t1, t2_s=t2, t2_over_t1=ratio, lost=lost, subscriber=where)
 
 
 def run(quick: bool) -> dict:
@@ -216,31 +302,22 @@ def run(quick: bool) -> dict:
         for label, path in (('as recorded (lockstep timeline)', bag),
                             (f're-timed to real time (100 Hz loop, first {window:g} s)',
                              realtime)):
-            runs = {1.0: [], 2.0: []}
-            for _ in range(reps):
-                for rate in (1.0, 2.0):
-                    res = time_replay(path, rate, domain)
-                    log(f"replay {label} at rate {rate:g}: {res['wall_s']:.3f} s "
-                        f"(ideal {res['ideal_s']:.3f} s), {res['received']}/"
-                        f"{res['published']} received")
-                    runs[rate].append(res)
-            t1 = harness.median([r['wall_s'] for r in runs[1.0]])
-            t2 = harness.median([r['wall_s'] for r in runs[2.0]])
-            ratio = t2 / t1
-            first = runs[1.0][0]
-            lost = sum(r['published'] - r['received'] for rs in runs.values() for r in rs)
-            details[f'replay {label}'] = runs
-            rows.append(harness.row(
-                f"Replay --rate 2 vs --rate 1, bag {label}: {first['published']} messages "
-                f"over {first['bag_duration_s']:.2f} s",
-                f'rate 2: {harness.fmt_s(t2)}, rate 1: {harness.fmt_s(t1)} '
-                f'(T2/T1 = {ratio:.3f}; {lost} lost); rate 2 asks '
-                f"{2 * first['published'] / first['bag_duration_s'] / 1e3:.1f} k messages/s, "
-                f"the player gave {first['published'] / t2 / 1e3:.1f} k/s",
-                f"ideal {harness.fmt_s(first['bag_duration_s'] / 2)} / "
-                f"{harness.fmt_s(first['bag_duration_s'])}", None,
-                f'T2/T1 in [{RATIO_LOW}, {RATIO_HIGH}]', RATIO_LOW <= ratio <= RATIO_HIGH,
-                t1_s=t1, t2_s=t2, t2_over_t1=ratio, lost=lost))
+            for where in ('process', 'in-process'):
+                sink = ProcessSink(path, domain) if where == 'process' else None
+                try:
+                    runs = {1.0: [], 2.0: []}
+                    for _ in range(reps):
+                        for rate in (1.0, 2.0):
+                            res = time_replay(path, rate, domain, sink)
+                            log(f"replay {label} to a subscriber {where} at rate {rate:g}: "
+                                f"{res['wall_s']:.3f} s (ideal {res['ideal_s']:.3f} s), "
+                                f"{res['received']}/{res['published']} received")
+                            runs[rate].append(res)
+                finally:
+                    if sink is not None:
+                        sink.close()
+                rows.append(_replay_row(label, where, runs))
+                details[f'replay {label}, subscriber {where}'] = runs
     notes = [
         f'Recorder overhead = 1 - (steps/s with bag) / (steps/s without) = '
         f'{100 * overhead:.0f} % (medians of {pairs} interleaved subprocess pairs; the '
@@ -248,11 +325,13 @@ def run(quick: bool) -> dict:
         'process (startup included, the same in both) is less sensitive to other load: '
         f'the recorder costs {cpu_per_step_us:.0f} us of CPU per step '
         f'({cpu_per_step_us / 13:.0f} us per recorded message).',
-        'Replay timing is BagPlayer.run() to an in-process raw subscriber of every topic '
-        '(keep_all, on its own EventsExecutor in its own thread, taking the messages as '
-        'they come, counted after the run; discovery off); the ideal is the bag duration / '
-        'rate.  A lockstep bag is recorded as fast as the loop runs, so its rate 2 asks '
-        'twice the loop\'s message rate; the row gives what the player delivered.',
+        'Replay timing is BagPlayer.run() (what `lie-regulator replay` runs) to a raw '
+        'subscriber of every topic (reliable, keep_all, EventsExecutor) in another process '
+        '(bench/replay_sink.py, loopback discovery; how replayed messages reach nodes) and, '
+        'for comparison, in the player\'s own process (own thread and executor, sharing '
+        'the GIL; discovery off); the ideal is the bag duration / rate.  A lockstep bag is '
+        'recorded as fast as the loop runs, so its rate 2 asks twice the loop\'s message '
+        'rate; the row gives what the player delivered.',
     ]
     return harness.result(NAME, quick, rows, details, notes=notes)
 

@@ -20,8 +20,10 @@ Benchmark: the ROS loop in lockstep vs the bare rclpy ping-pong floor; the recor
   this shared machine follows the CPU share it got; wall rates are reported next to it.
 * Recorder: in a child process (Fast DDS reader limits raised before rclpy.init, as the
   demo does when recording, for both variants) the loop with and without the in-process
-  :class:`~lie_regulator_ros.nodes.recorder_node.Recorder` on the EventsExecutor,
-  interleaved.
+  :class:`~lie_regulator_ros.nodes.recorder_node.Recorder` on the EventsExecutor:
+  judged in one session, recording and paused (``Recorder.pause``: the taps are removed)
+  in turn, ABBA windows (:class:`AlternatingProbe`); also separate sessions, interleaved,
+  with the tapping and with the subscribing recorder.
 * Three processes: the console scripts ``exosystem_node``, ``plant_node``,
   ``regulator_node`` (EventsExecutor) vs the ping-pong as three processes; steps/s from the
   plant's own start/finish lines (log time stamps), one pair.
@@ -49,6 +51,7 @@ NAME = 'ros_lockstep'
 DOMAIN_INPROC, DOMAIN_PROCS, DOMAIN_RECORDER = 90, 91, 94
 TARGET_FLOOR = 0.70
 TARGET_RECORDER_LOSS = 0.10
+ALTERNATING_PAIRS, ALTERNATING_WINDOW_S = 12, 0.5
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 
@@ -290,6 +293,93 @@ def callback_breakdown(kind: str, window_s: float, domain: int) -> dict:
 
 
 # ------------------------------------------------------------------------ recorder child
+class AlternatingProbe:
+    """
+    Windows of `window_s` after a warm-up, recording and paused in turn (ABBA order).
+
+    Called with the step index after each step (as ros_pingpong.StepProbe); at each window
+    boundary it calls ``toggle(recording)`` for the next window and stores (recording,
+    steps, wall s, process CPU s) of the one that ended; completes `future` after
+    `windows` windows.  Window 2j and 2j+1 form a pair, one of each state.
+    """
+
+    def __init__(self, warmup_s: float, window_s: float, windows: int,
+                 toggle: Callable[[bool], None], future: Any) -> None:
+        """Start the warm-up at the first step."""
+        self.warmup_s, self.window_s, self.windows = warmup_s, window_s, windows
+        self.toggle, self.future = toggle, future
+        self.results: list[dict] = []
+        self.done = False
+        self._t_first: Optional[float] = None
+        self._open: Optional[tuple] = None
+
+    @staticmethod
+    def recording(i: int) -> bool:
+        """Return the state of window i: on, off, off, on, on, off, ..."""
+        return ((i + 1) // 2) % 2 == 0
+
+    def _start(self, i: int, k: int, now: float) -> None:
+        self.toggle(self.recording(i))
+        self._open = (i, k, now, time.process_time())
+
+    def __call__(self, k: int) -> None:
+        """Take step k."""
+        if self.done:
+            return
+        now = time.perf_counter()
+        if self._t_first is None:
+            self._t_first = now
+        elif self._open is None:
+            if now - self._t_first >= self.warmup_s:
+                self._start(0, k, now)
+        elif now - self._open[2] >= self.window_s:
+            i, k0, t0, cpu0 = self._open
+            self.results.append({'window': i, 'recording': self.recording(i),
+                                 'steps': k - k0, 'wall_s': now - t0,
+                                 'cpu_us_per_step': 1e6 * (time.process_time() - cpu0)
+                                 / max(1, k - k0)})
+            if i + 1 == self.windows:
+                self.done = True
+                self.future.set_result(True)
+            else:
+                self._start(i + 1, k, now)
+
+    def pair_ratios(self) -> list[float]:
+        """Return per pair: CPU per step paused / recording (steps per CPU-s kept)."""
+        out = []
+        for a, b in zip(self.results[0::2], self.results[1::2]):
+            on, off = (a, b) if a['recording'] else (b, a)
+            out.append(off['cpu_us_per_step'] / on['cpu_us_per_step'])
+        return out
+
+
+def alternating_recorder(warmup_s: float, window_s: float, windows: int,
+                         bag_dir: str) -> dict:
+    """
+    Run the loop with the tapping recorder in one session, paused and recording in turn.
+
+    The same nodes, executor and recorder in every window, so neither set-up nor slow
+    drifts of the shared machine's speed differ between the two sides of a pair.
+    """
+    from rclpy.task import Future
+    with session('loop', 'events', DOMAIN_RECORDER, 'tap', bag_dir) as s:
+        recorder = s['recorder']
+        future = Future()
+        probe = AlternatingProbe(warmup_s, window_s, windows,
+                                 lambda on: recorder.resume() if on else recorder.pause(),
+                                 future)
+        s['attach'](probe)
+        s['plant'].start()
+        s['executor'].spin_until_future_complete(
+            future, timeout_sec=warmup_s + windows * window_s + 60.0)
+        if not probe.done:
+            raise RuntimeError(f"loop stalled at step {s['plant'].k}")
+        recorder.resume()
+        meta = recorder.close()
+        return {'windows': probe.results, 'pair_ratios': probe.pair_ratios(),
+                'recorded_messages': meta.message_count, 'window_s': window_s}
+
+
 def recorder_child(warmup_s: float, window_s: float, reps: int) -> dict:
     """Run in the child: loop with and without the recorder, interleaved (same process)."""
     from lie_regulator_ros.nodes.recorder_node import configure_fastdds_reader_limits
@@ -317,11 +407,16 @@ def recorder_child(warmup_s: float, window_s: float, reps: int) -> dict:
                               record=record)
                 res['rep'] = rep
                 null_runs.append(res)
+        alternating = alternating_recorder(warmup_s, ALTERNATING_WINDOW_S,
+                                           2 * (1 if reps == 1 else ALTERNATING_PAIRS),
+                                           str(Path(tmp) / 'bag_alternating'))
+        loss = 1.0 - harness.median(alternating['pair_ratios'])
         prof = None
         if loss >= TARGET_RECORDER_LOSS:
             prof = profile_run('loop', window_s, DOMAIN_RECORDER, record='tap',
                                bag_dir=str(Path(tmp) / 'bag_profile'), top=25)
-    return {'fastdds_profile': profile, 'runs': runs, 'null_runs': null_runs, 'profile': prof}
+    return {'fastdds_profile': profile, 'runs': runs, 'null_runs': null_runs, 'profile': prof,
+            'alternating': alternating}
 
 
 def run_recorder(warmup_s: float, window_s: float, reps: int) -> dict:
@@ -553,17 +648,35 @@ def run(quick: bool) -> dict:
     profile = {}
     if rec.get('profile'):
         profile['loop_with_recorder'] = rec['profile']
+    alt = rec['alternating']
+    alt_kept = harness.median(alt['pair_ratios'])
+    alt_loss = 1.0 - alt_kept
+    on = [w['cpu_us_per_step'] for w in alt['windows'] if w['recording']]
+    off = [w['cpu_us_per_step'] for w in alt['windows'] if not w['recording']]
     rows.append(harness.row(
         'ROS lockstep loop with the in-process MCAP recorder tapping the loop\'s publishers '
-        '(as the demo records; EventsExecutor): steps per CPU-second (wall steps/s in '
+        '(as the demo records; EventsExecutor), one session: recording and paused in turn, '
+        f"{len(alt['pair_ratios'])} pairs of {alt['window_s']:g} s windows (ABBA): steps "
+        'per CPU-second',
+        f'{1e6 / harness.median(on):.0f} steps/CPU-s = {harness.median(on):.0f} us CPU/step '
+        f'recording (loss {alt_loss:.0%}, median of the pairs; pairs '
+        + ', '.join(f'{1 - r:.0%}' for r in alt['pair_ratios']) + ')',
+        f'{1e6 / harness.median(off):.0f} steps/CPU-s = {harness.median(off):.0f} us '
+        'CPU/step paused', alt_kept, f'< {TARGET_RECORDER_LOSS:.0%} loss',
+        alt_loss < TARGET_RECORDER_LOSS, loss_cpu=alt_loss,
+        cpu_recording_us_per_step=harness.median(on),
+        cpu_paused_us_per_step=harness.median(off), pair_losses=[1 - r for r in
+                                                                 alt['pair_ratios']]))
+    rows.append(harness.row(
+        'The same, separate sessions with and without the tapping recorder (new nodes, '
+        'recorder and DDS endpoints each run): steps per CPU-second (wall steps/s in '
         'brackets)',
         f'{1e6 / cpu_with:.0f} steps/CPU-s = {cpu_with:.0f} us CPU/step (loss {loss:.0%}); '
         f'wall {with_r:.0f} steps/s (loss {1.0 - wall_kept:.0%}; runs '
         f"{_runs_text(rec_runs, record='tap')})",
         f'{1e6 / cpu_without:.0f} steps/CPU-s = {cpu_without:.0f} us CPU/step without; '
         f'wall {without_r:.0f} steps/s (runs {_runs_text(rec_runs, record=False)})',
-        kept, f'< {TARGET_RECORDER_LOSS:.0%} loss', loss < TARGET_RECORDER_LOSS,
-        with_recorder=with_r, without_recorder=without_r, loss_cpu=loss,
+        kept, 'report', None, with_recorder=with_r, without_recorder=without_r, loss_cpu=loss,
         loss_wall=1.0 - wall_kept, cpu_with_us_per_step=cpu_with,
         cpu_without_us_per_step=cpu_without))
     sub_kept = _pair_ratio(rec_runs, 'record', True, False, value='steps_per_cpu_s')
@@ -643,6 +756,13 @@ def run(quick: bool) -> dict:
         'recorder pair runs in a child process where the Fast DDS reader limits are raised '
         '(configure_fastdds_reader_limits, as the demo does when recording) for both '
         'variants; the three-process rate is from the plant\'s own start/finish log lines.',
+        'ROS lockstep, recorder target: judged in one session (the same nodes, executor, '
+        'DDS endpoints and recorder throughout) with Recorder.pause()/resume() switching '
+        f'every {ALTERNATING_WINDOW_S:g} s in ABBA order, median over the pairs of '
+        'CPU per step paused / recording: a paused recorder gives the publishers their '
+        'own publish back, so the paused windows run the loop without recording. Separate '
+        'sessions (the row below it) also differ by their set-up and by when they ran on '
+        'the shared machine.',
     ]
     notes.append(
         'ROS lockstep, MultiThreadedExecutor: the floor ran at '

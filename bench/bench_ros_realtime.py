@@ -71,18 +71,10 @@ CYCLICTEST_PRIORITY = 80
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 EXECUTABLES = ('exosystem_node', 'plant_node', 'regulator_node')
-_CLK_TCK = os.sysconf('SC_CLK_TCK')
 
 
 def _log(msg: str) -> None:
     print(f'[{NAME}] {msg}', flush=True)
-
-
-def proc_cpu_s(pid: int) -> float:
-    """Return utime + stime (s) of a process from /proc/<pid>/stat (all its threads)."""
-    text = Path(f'/proc/{pid}/stat').read_text()
-    fields = text.rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / _CLK_TCK
 
 
 def cpu_ticks() -> tuple[int, int]:
@@ -328,7 +320,7 @@ def run_rate(hz: int, dt: float, domain: int, window_s: float,
             spin(0.1)
         startup_s = time.monotonic() - t_launch
         spin(WARMUP_S)
-        cpu0 = {exe: proc_cpu_s(p.pid) for exe, p in procs.items()}
+        cpu0 = {exe: harness.proc_cpu_s(p.pid) for exe, p in procs.items()}
         self0, wall0, unix0 = time.process_time(), time.monotonic(), time.time()
         ticks0 = cpu_ticks()
         monitor.recording = True
@@ -337,7 +329,7 @@ def run_rate(hz: int, dt: float, domain: int, window_s: float,
         steal = steal_fraction(ticks0, cpu_ticks())
         wall = time.monotonic() - wall0
         unix1 = time.time()
-        cpu = {exe: (proc_cpu_s(p.pid) - cpu0[exe]) / wall for exe, p in procs.items()}
+        cpu = {exe: (harness.proc_cpu_s(p.pid) - cpu0[exe]) / wall for exe, p in procs.items()}
         cpu['monitor (bench process)'] = (time.process_time() - self0) / wall
         spin(1.2)       # one more /diagnostics after the window
     finally:

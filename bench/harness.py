@@ -63,6 +63,13 @@ def _blas_info() -> Any:
         return {'error': repr(exc)}
 
 
+def proc_cpu_s(pid: int) -> float:
+    """Return utime + stime (s) of a process from /proc/<pid>/stat (all its threads)."""
+    text = Path(f'/proc/{pid}/stat').read_text()
+    fields = text.rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def machine_info() -> dict:
     """Describe the machine and the software stack a measurement ran on."""
     import scipy

@@ -35,6 +35,11 @@ tapped only while every publisher the graph shows on it belongs to a tapped node
 another one appears the topic goes back to a subscription (messages published before that
 subscription is matched can be missing).
 
+Recording can be paused and resumed from Python (:meth:`Recorder.pause`,
+:meth:`Recorder.resume`; rosbag2's recorder has the same, as services): nothing is written
+while paused, the taps give the publishers their own publish back and the subscriptions drop
+what they receive (:attr:`Recorder.skipped_while_paused`).
+
 Types without Python bindings cannot be subscribed to and are skipped with a warning; types
 without an installed ``.msg`` are recorded with an empty schema (as rosbag2 does).
 SIGINT/SIGTERM close the bag after taking what was already delivered (summary, indexes,
@@ -268,9 +273,12 @@ class Recorder(Node):
         self._subs: Dict[str, Any] = {}
         self._tap_nodes: set = set()                     # (namespace, name) of tapped nodes
         self._tap_candidates: Dict[str, List[Any]] = {}  # topic -> their publishers
-        self._tapped: Dict[str, List[Any]] = {}          # topic -> [(publisher, own wrapper)]
+        # topic -> [(publisher, its own instance-level publish or None, the tap)]
+        self._tapped: Dict[str, List[Any]] = {}
         self._warned: set = set()
         self._dropped = 0
+        self._paused = False
+        self._skipped_paused = 0
         try:
             self._config = self._read_parameters()
             cfg = self._config
@@ -405,17 +413,56 @@ class Recorder(Node):
                     record(msg)
             else:   # the system clock: compiled when the bag writer's queue is
                 tapped = self._writer.tap(name, publish, record)
-            pub.publish = tapped
-            taps.append((pub, own))
+            taps.append((pub, own, tapped))
         self._tapped[name] = taps
+        self._install_taps(name, not self._paused)
         self.get_logger().info(f"Tapped topic '{name}' ({len(taps)} in-process publishers)")
 
+    def _install_taps(self, name: str, on: bool) -> None:
+        """Put the taps of `name` in its publishers (on) or give them their publish back."""
+        for pub, own, tapped in self._tapped.get(name, ()):
+            installed = vars(pub).get('publish') is tapped
+            if on and not installed:
+                pub.publish = tapped
+            elif not on and installed:
+                if own is None:
+                    del pub.publish         # the class's publish again
+                else:
+                    pub.publish = own
+
     def _untap(self, name: str) -> None:
-        for pub, own in self._tapped.pop(name, []):
-            if own is None:
-                del pub.publish             # the class's publish again
-            else:
-                pub.publish = own
+        self._install_taps(name, False)
+        self._tapped.pop(name, None)
+
+    # -- pause / resume (as rosbag2's recorder: nothing is written while paused) ----------
+    @property
+    def paused(self) -> bool:
+        """Return True between :meth:`pause` and :meth:`resume`."""
+        return self._paused
+
+    @property
+    def skipped_while_paused(self) -> int:
+        """Return the messages the subscriptions received while paused (not written)."""
+        return self._skipped_paused
+
+    def pause(self) -> None:
+        """
+        Stop writing messages until :meth:`resume`; the bag stays open.
+
+        Tapped publishers get their own publish back (they cost nothing while paused);
+        subscriptions stay (their matches and QoS too) and drop what they receive.
+        """
+        self._paused = True
+        for name in self._tapped:
+            self._install_taps(name, False)
+
+    def resume(self) -> None:
+        """Write messages again (after :meth:`pause`); does nothing once closed."""
+        if self._writer is None or self._writer.closed:
+            return
+        self._paused = False
+        for name in self._tapped:
+            self._install_taps(name, True)
 
     def wants(self, topic: str) -> bool:
         """Return True if ``topic`` is selected by the ``topics``/``exclude_topics`` params."""
@@ -526,6 +573,9 @@ class Recorder(Node):
         skip = [0]
 
         def record(data: bytes, info: Dict[str, Any]) -> None:
+            if self._paused:
+                self._skipped_paused += 1
+                return
             received = info.get('received_timestamp') or 0
             if use_clock or received <= 0:
                 received = self.get_clock().now().nanoseconds

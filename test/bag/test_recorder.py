@@ -266,3 +266,50 @@ def test_tapped_publishers_are_recorded_and_a_foreign_publisher_switches_to_a_su
     strings = [m.data for m in BagReader(tmp_path / 'bag').messages(topics=[f'{NS}/typed'])]
     assert [deserialize_message(d, String).data for d in strings] == [f's{i}' for i in range(10)]
     assert 'publish' not in vars(typed)            # the tap is removed on close
+
+
+def test_pause_and_resume_write_nothing_while_paused(tmp_path, ros_context, executor,
+                                                     spin_until):
+    """pause(): taps are removed and subscriptions drop; resume() records again."""
+    own = rclpy.create_node('own', context=ros_context)
+    other = rclpy.create_node('other', context=ros_context)
+    tapped = own.create_publisher(Vector3Stamped, f'{NS}/tapped', QoSProfile(depth=N))
+    foreign = other.create_publisher(Vector3Stamped, f'{NS}/subscribed', QoSProfile(depth=N))
+    recorder = Recorder(bag_path=str(tmp_path / 'bag'), context=ros_context, tap=[own],
+                        poll_period=0.05)
+    for node in (own, other, recorder):
+        executor.add_node(node)
+    topics = (f'{NS}/tapped', f'{NS}/subscribed')
+
+    def send(first: int, last: int) -> None:
+        for i in range(first, last):
+            v = Vector3Stamped()
+            v.vector.x = float(i)
+            tapped.publish(serialize_message(v))
+            foreign.publish(serialize_message(v))
+
+    try:
+        assert spin_until(executor, lambda: recorder.tapped_topics == [topics[0]]
+                          and topics[1] in recorder.subscribed_topics)
+        assert spin_until(executor, lambda: recorder._subs[topics[1]].get_publisher_count())
+        send(0, 5)
+        assert spin_until(executor, lambda: recorder.topic_counts().get(topics[1]) == 5)
+        recorder.pause()
+        assert recorder.paused and 'publish' not in vars(tapped)    # the plain publish
+        send(5, 10)
+        assert spin_until(executor, lambda: recorder.skipped_while_paused == 5)
+        recorder.resume()
+        assert not recorder.paused and 'publish' in vars(tapped)
+        send(10, 15)
+        assert spin_until(executor, lambda: recorder.topic_counts().get(topics[1]) == 10)
+        assert recorder.topic_counts() == {topics[0]: 10, topics[1]: 10}
+    finally:
+        recorder.close()
+        recorder.resume()                   # once closed: nothing to resume
+        assert 'publish' not in vars(tapped)
+        for node in (recorder, own, other):
+            node.destroy_node()
+    for topic in topics:
+        xs = [deserialize_message(m.data, Vector3Stamped).vector.x
+              for m in BagReader(tmp_path / 'bag').messages(topics=[topic])]
+        assert xs == [float(i) for i in list(range(5)) + list(range(10, 15))], topic
