@@ -9,8 +9,9 @@ Benchmark: bag replay at ``--rate 1`` and ``--rate 2``, and the recorder's cost 
   rates 1 and 2 (interleaved repetitions), timing :meth:`BagPlayer.run`, to a raw
   subscriber of every topic (reliable, keep_all, EventsExecutor, counting) in another
   process (bench/replay_sink.py: how replayed messages reach a user's nodes; this row
-  is judged) and, for comparison, in the player's process (own executor and thread,
-  taking the messages as they come; it shares the player's GIL). Two timelines of the same
+  is judged) and, for comparison on the lockstep timeline, in the player's process (own
+  executor and thread, taking the messages as they come; it shares the player's GIL).
+  Two timelines of the same
   messages: as recorded (the lockstep demo runs many times faster than real time, so the
   messages come at tens of thousands per second) and re-timed to the simulated time (log
   time = the step stamp, what a real-time 100 Hz loop records: 1300 messages/s), the first
@@ -299,10 +300,13 @@ def run(quick: bool) -> dict:
         bag = Path(demos[0]['bag'])
         realtime = tmp_path / 'realtime'
         details['realtime_bag'] = retime_to_stamps(bag, realtime, window)
-        for label, path in (('as recorded (lockstep timeline)', bag),
-                            (f're-timed to real time (100 Hz loop, first {window:g} s)',
-                             realtime)):
-            for where in ('process', 'in-process'):
+        # The in-process subscriber only for the lockstep timeline, where the message rate
+        # is high enough for the two to differ (a 10 s re-timed replay costs 15 s a pair).
+        for label, path, wheres in (
+                ('as recorded (lockstep timeline)', bag, ('process', 'in-process')),
+                (f're-timed to real time (100 Hz loop, first {window:g} s)', realtime,
+                 ('process',))):
+            for where in wheres:
                 sink = ProcessSink(path, domain) if where == 'process' else None
                 try:
                     runs = {1.0: [], 2.0: []}
@@ -328,10 +332,10 @@ def run(quick: bool) -> dict:
         'Replay timing is BagPlayer.run() (what `lie-regulator replay` runs) to a raw '
         'subscriber of every topic (reliable, keep_all, EventsExecutor) in another process '
         '(bench/replay_sink.py, loopback discovery; how replayed messages reach nodes) and, '
-        'for comparison, in the player\'s own process (own thread and executor, sharing '
-        'the GIL; discovery off); the ideal is the bag duration / rate.  A lockstep bag is '
-        'recorded as fast as the loop runs, so its rate 2 asks twice the loop\'s message '
-        'rate; the row gives what the player delivered.',
+        'for comparison on the lockstep timeline, in the player\'s own process (own thread '
+        'and executor, sharing the GIL; discovery off); the ideal is the bag duration / '
+        'rate.  A lockstep bag is recorded as fast as the loop runs, so its rate 2 asks '
+        'twice the loop\'s message rate; the row gives what the player delivered.',
     ]
     return harness.result(NAME, quick, rows, details, notes=notes)
 

@@ -3,15 +3,18 @@ The replay benchmark's subscriber in its own process (bench/bench_replay.py star
 
 ``replay_sink.py BAG``: one raw subscription (reliable, keep_all) per topic of the bag but
 /clock, on an EventsExecutor, counting what arrives.  It prints ``ready`` once its
-subscriptions exist, then reads commands on stdin: ``expect N`` waits (up to 10 s) until N
-messages arrived since the last report, prints ``received M`` and counts anew; ``quit``
-exits.  ROS runs on ``$ROS_DOMAIN_ID`` with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
+subscriptions exist, then reads commands on stdin: ``expect N`` waits until N messages
+arrived since the last report (at most 10 s, or 1 s without a new one), prints ``received
+M`` and counts anew; ``quit`` exits.  ROS runs on ``$ROS_DOMAIN_ID`` with
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
 """
 
 import os
 import sys
 import threading
 import time
+
+QUIET_S = 1.0
 
 
 def main(argv: list) -> int:
@@ -58,9 +61,15 @@ def main(argv: list) -> int:
             words = line.split()
             if words[:1] == ['expect']:
                 expected = int(words[1])
+                # Until all came, or nothing new for QUIET_S (the rest is lost), <= 10 s.
                 deadline = time.monotonic() + 10.0
+                last, last_change = received[0], time.monotonic()
                 while received[0] < expected and time.monotonic() < deadline:
                     time.sleep(0.005)
+                    if received[0] != last:
+                        last, last_change = received[0], time.monotonic()
+                    elif time.monotonic() - last_change > QUIET_S:
+                        break
                 with lock:
                     got, received[0] = received[0], 0
                 print(f'received {got}', flush=True)

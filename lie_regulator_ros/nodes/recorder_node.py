@@ -82,6 +82,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
+from std_srvs.srv import SetBool
 
 NODE_NAME = 'recorder'
 ALWAYS_RECORDED = ('/clock', '/diagnostics')
@@ -204,6 +205,10 @@ PARAMETERS: Dict[str, Any] = {
         f'Subscription history depth; 0 = keep_all (never drop). In [0, {MAX_HISTORY_DEPTH}].',
         ParameterType.PARAMETER_INTEGER,
         integer_range=[IntegerRange(from_value=0, to_value=MAX_HISTORY_DEPTH)])),
+    'start_paused': (False, _descriptor(
+        'Start with recording paused (true or false; as rosbag2\'s --start-paused); the '
+        'service ~/set_paused (std_srvs/srv/SetBool) pauses (true) and resumes (false).',
+        ParameterType.PARAMETER_BOOL)),
 }
 
 
@@ -240,6 +245,7 @@ class Recorder(Node):
                  poll_period: Optional[float] = None, chunk_size: Optional[int] = None,
                  compression: Optional[str] = None, flush_period: Optional[float] = None,
                  history_depth: Optional[int] = None, drain_batch: Optional[int] = None,
+                 start_paused: Optional[bool] = None,
                  custom_data: Optional[Dict[str, str]] = None, tap: Sequence[Node] = (),
                  node_name: str = NODE_NAME,
                  namespace: Optional[str] = None, context: Optional[Context] = None,
@@ -257,7 +263,8 @@ class Recorder(Node):
         given = {'bag_path': bag_path, 'topics': topics, 'exclude_topics': exclude_topics,
                  'poll_period': poll_period, 'chunk_size': chunk_size,
                  'compression': compression, 'flush_period': flush_period,
-                 'history_depth': history_depth, 'drain_batch': drain_batch}
+                 'history_depth': history_depth, 'drain_batch': drain_batch,
+                 'start_paused': start_paused}
         overrides = list(parameter_overrides or [])
         for name, value in given.items():
             if value is not None:
@@ -293,6 +300,9 @@ class Recorder(Node):
         self.get_logger().info(f"Recording to '{self._writer.path}'")
         self._poll_timer = self.create_timer(cfg['poll_period'], self.poll_graph)
         self._flush_timer = self.create_timer(cfg['flush_period'] / 2.0, self._maybe_flush)
+        self._pause_service = self.create_service(SetBool, '~/set_paused', self._on_set_paused)
+        if cfg['start_paused']:
+            self.pause()
         self.tap(tap)
 
     # -- parameters ----------------------------------------------------------------------
@@ -463,6 +473,17 @@ class Recorder(Node):
         self._paused = False
         for name in self._tapped:
             self._install_taps(name, True)
+
+    def _on_set_paused(self, request: Any, response: Any) -> Any:
+        """Serve ~/set_paused (std_srvs/srv/SetBool): data true pauses, false resumes."""
+        if self._writer is None or self._writer.closed:
+            response.success, response.message = False, 'the bag is closed'
+            return response
+        (self.pause if request.data else self.resume)()
+        response.success = True
+        response.message = 'paused' if self._paused else 'recording'
+        self.get_logger().info(f'Recording {response.message} (~/set_paused)')
+        return response
 
     def wants(self, topic: str) -> bool:
         """Return True if ``topic`` is selected by the ``topics``/``exclude_topics`` params."""

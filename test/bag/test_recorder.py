@@ -145,6 +145,7 @@ def test_topic_list_selects_topics(tmp_path, ros_context, executor, spin_until):
     ({'chunk_size': 10}, 'chunk_size', '1024'),
     ({'poll_period': 0.0}, 'poll_period', '0.01'),
     ({'topics': ['not/absolute']}, 'topics', 'absolute topic name'),
+    ({'start_paused': 'yes'}, 'start_paused', 'true or false'),
 ])
 def test_bad_parameter_refuses_to_start(tmp_path, ros_context, kwargs, name, allowed):
     with pytest.raises(RecorderConfigError) as info:
@@ -313,3 +314,42 @@ def test_pause_and_resume_write_nothing_while_paused(tmp_path, ros_context, exec
         xs = [deserialize_message(m.data, Vector3Stamped).vector.x
               for m in BagReader(tmp_path / 'bag').messages(topics=[topic])]
         assert xs == [float(i) for i in list(range(5)) + list(range(10, 15))], topic
+
+
+def test_start_paused_and_the_set_paused_service(tmp_path, ros_context, executor, spin_until):
+    """start_paused: nothing is written until ~/set_paused (std_srvs/SetBool) resumes."""
+    from std_srvs.srv import SetBool
+    own = rclpy.create_node('own', context=ros_context)
+    pub = own.create_publisher(Vector3Stamped, f'{NS}/tapped', QoSProfile(depth=N))
+    recorder = Recorder(bag_path=str(tmp_path / 'bag'), context=ros_context, tap=[own],
+                        poll_period=0.05, start_paused=True)
+    client = own.create_client(SetBool, '/recorder/set_paused')
+    for node in (own, recorder):
+        executor.add_node(node)
+
+    def call(data: bool):
+        future = client.call_async(SetBool.Request(data=data))
+        assert spin_until(executor, future.done)
+        return future.result()
+
+    try:
+        assert recorder.paused
+        assert spin_until(executor, lambda: recorder.tapped_topics == [f'{NS}/tapped'])
+        assert 'publish' not in vars(pub)               # tapped, but paused from the start
+        assert spin_until(executor, lambda: client.wait_for_service(timeout_sec=0.0))
+        pub.publish(serialize_message(Vector3Stamped()))
+        reply = call(False)
+        assert (reply.success, reply.message) == (True, 'recording') and not recorder.paused
+        pub.publish(serialize_message(Vector3Stamped()))
+        reply = call(True)
+        assert (reply.success, reply.message) == (True, 'paused') and recorder.paused
+        pub.publish(serialize_message(Vector3Stamped()))
+        assert recorder.topic_counts() == {f'{NS}/tapped': 1}
+        recorder.close()
+        reply = call(False)
+        assert (reply.success, reply.message) == (False, 'the bag is closed')
+    finally:
+        recorder.close()
+        own.destroy_client(client)
+        for node in (recorder, own):
+            node.destroy_node()
