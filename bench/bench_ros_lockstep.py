@@ -46,12 +46,13 @@ import time
 from typing import Any, Callable, Iterator, Optional
 
 import harness
+import numpy as np
 
 NAME = 'ros_lockstep'
 DOMAIN_INPROC, DOMAIN_PROCS, DOMAIN_RECORDER = 90, 91, 94
 TARGET_FLOOR = 0.70
 TARGET_RECORDER_LOSS = 0.10
-ALTERNATING_PAIRS, ALTERNATING_WINDOW_S = 12, 0.5
+ALTERNATING_PAIRS, ALTERNATING_WINDOW_S = 40, 0.25
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 
@@ -637,7 +638,9 @@ def run(quick: bool) -> dict:
 
     # The recorder's cost (child process, same executor, interleaved).
     t1 = time.perf_counter()
-    rec = run_recorder(warmup, window, reps)
+    # Separate sessions are reported only (the judged figure is the one-session run): two
+    # pairs keep make bench under its 10 minutes.
+    rec = run_recorder(warmup, window, min(reps, 2))
     rec_runs = rec['runs']
     with_r, without_r = _med(rec_runs, record='tap'), _med(rec_runs, record=False)
     kept = _pair_ratio(rec_runs, 'record', 'tap', False, value='steps_per_cpu_s')
@@ -651,6 +654,8 @@ def run(quick: bool) -> dict:
     alt = rec['alternating']
     alt_kept = harness.median(alt['pair_ratios'])
     alt_loss = 1.0 - alt_kept
+    losses = [1.0 - r for r in alt['pair_ratios']]
+    q1, q3 = (float(q) for q in np.percentile(losses, [25, 75]))
     on = [w['cpu_us_per_step'] for w in alt['windows'] if w['recording']]
     off = [w['cpu_us_per_step'] for w in alt['windows'] if not w['recording']]
     rows.append(harness.row(
@@ -659,14 +664,13 @@ def run(quick: bool) -> dict:
         f"{len(alt['pair_ratios'])} pairs of {alt['window_s']:g} s windows (ABBA): steps "
         'per CPU-second',
         f'{1e6 / harness.median(on):.0f} steps/CPU-s = {harness.median(on):.0f} us CPU/step '
-        f'recording (loss {alt_loss:.0%}, median of the pairs; pairs '
-        + ', '.join(f'{1 - r:.0%}' for r in alt['pair_ratios']) + ')',
+        f'recording (loss {alt_loss:.0%}, median of the pairs; quartiles of the pairs '
+        f'{q1:.0%} and {q3:.0%}, range {min(losses):.0%} to {max(losses):.0%})',
         f'{1e6 / harness.median(off):.0f} steps/CPU-s = {harness.median(off):.0f} us '
         'CPU/step paused', alt_kept, f'< {TARGET_RECORDER_LOSS:.0%} loss',
         alt_loss < TARGET_RECORDER_LOSS, loss_cpu=alt_loss,
         cpu_recording_us_per_step=harness.median(on),
-        cpu_paused_us_per_step=harness.median(off), pair_losses=[1 - r for r in
-                                                                 alt['pair_ratios']]))
+        cpu_paused_us_per_step=harness.median(off), pair_losses=losses))
     rows.append(harness.row(
         'The same, separate sessions with and without the tapping recorder (new nodes, '
         'recorder and DDS endpoints each run): steps per CPU-second (wall steps/s in '

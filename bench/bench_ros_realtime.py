@@ -428,7 +428,7 @@ def _rows(res: dict, label: str, target: bool) -> list:
 def _floor_row(floor: dict) -> dict:
     metric = (f'Machine floor without ROS: cyclictest, one SCHED_FIFO (priority '
               f'{CYCLICTEST_PRIORITY}) C thread per CPU woken every 1 ms, '
-              f'{CYCLICTEST_S:g} s on the idle machine')
+              f"{floor.get('seconds', CYCLICTEST_S):g} s on the idle machine")
     if not floor['available']:
         return harness.row(metric, floor['reason'], '-', None, 'report', None)
     per = ', '.join(f'{m} of {n}' for m, n in zip(floor['missed_periods'], floor['wakeups']))
