@@ -399,7 +399,6 @@ def recorder_child(warmup_s: float, window_s: float, reps: int) -> dict:
                       'CPU/step', file=sys.stderr, flush=True)
                 res['rep'] = rep
                 runs.append(res)
-        loss = 1.0 - _pair_ratio(runs, 'record', 'tap', False, value='steps_per_cpu_s')
         # rclpy's own share: the floor with and without a recorder that does nothing.
         null_runs = []
         for rep in range(reps):
