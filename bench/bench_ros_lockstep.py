@@ -387,6 +387,11 @@ def recorder_child(warmup_s: float, window_s: float, reps: int) -> dict:
     profile = configure_fastdds_reader_limits()
     runs = []
     with tempfile.TemporaryDirectory(prefix='bench_ros_rec_') as tmp:
+        # The judged one-session run first, in the fresh process (before the sessions
+        # below have created and destroyed a dozen contexts).
+        alternating = alternating_recorder(warmup_s, ALTERNATING_WINDOW_S,
+                                           2 * (1 if reps == 1 else ALTERNATING_PAIRS),
+                                           str(Path(tmp) / 'bag_alternating'))
         for rep in range(reps):
             order = ('tap', False, True)
             for record in (order if rep % 2 == 0 else order[::-1]):
@@ -407,9 +412,6 @@ def recorder_child(warmup_s: float, window_s: float, reps: int) -> dict:
                               record=record)
                 res['rep'] = rep
                 null_runs.append(res)
-        alternating = alternating_recorder(warmup_s, ALTERNATING_WINDOW_S,
-                                           2 * (1 if reps == 1 else ALTERNATING_PAIRS),
-                                           str(Path(tmp) / 'bag_alternating'))
         loss = 1.0 - harness.median(alternating['pair_ratios'])
         prof = None
         if loss >= TARGET_RECORDER_LOSS:
