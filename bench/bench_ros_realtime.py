@@ -3,7 +3,10 @@ Benchmark: the ROS loop in real time at 500 Hz and 1 kHz (``timing: realtime``).
 
 The three console scripts (``exosystem_node``, ``plant_node``, ``regulator_node``, each its
 own process, EventsExecutor) run the paper backstepping scenario with ``-p
-timing:=realtime -p control_period:=<dt>``; a monitor node in this process (EventsExecutor)
+timing:=realtime -p control_period:=<dt>``, and at 1 kHz also ``closed_loop_node`` (the
+same three nodes in one process on one EventsExecutor: their messages to each other stay
+in the process, one wake-up per period instead of three; its CPU is the process's, the
+per-node CPU is that of the three-process rows); a monitor node in this process (EventsExecutor)
 subscribes, with the rmw message info, to ``imu`` and ``reference/attitude`` (sensor-data
 QoS, as published), ``command/torque`` (reliable) and ``/diagnostics``.  After a warm-up
 (the loop running for ``WARMUP_S``) a window of 30 s (quick: 5 s) is measured:
@@ -35,8 +38,8 @@ The floor: the same at 1 kHz with the three ping-pong processes of bench/ros_pin
 in real time (``--realtime-period``: timers, the loop's messages and real-time QoS, no
 computation), under the same monitor, with message objects and (``--serialized``) with
 serialised messages and raw subscriptions as the package's nodes use.  ROS runs with
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on domains 92 (500 Hz), 93 (1 kHz), 98 (floor) and
-99 (serialised floor).
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on domains 92 (500 Hz), 93 (1 kHz), 95 (1 kHz,
+``closed_loop_node``), 98 (floor) and 99 (serialised floor).
 
 The machine's floor, without ROS: ``cyclictest`` (rt-tests, the standard Linux timer
 latency test; ``apt install rt-tests``) wakes one SCHED_FIFO thread per CPU every 1 ms for
@@ -63,7 +66,7 @@ import numpy as np
 
 NAME = 'ros_realtime'
 RATES = ((500, 0.002, 92), (1000, 0.001, 93))
-DOMAIN_FLOOR, DOMAIN_SERIALIZED_FLOOR = 98, 99
+DOMAIN_FLOOR, DOMAIN_SERIALIZED_FLOOR, DOMAIN_COMPOSED = 98, 99, 95
 WARMUP_S = 2.0
 TARGET_P99_S = 1e-3
 CYCLICTEST_S = 10.0
@@ -71,6 +74,7 @@ CYCLICTEST_PRIORITY = 80
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 EXECUTABLES = ('exosystem_node', 'plant_node', 'regulator_node')
+COMPOSED = 'closed_loop_node'     # the same three nodes in one process, one executor
 
 
 def _log(msg: str) -> None:
@@ -259,12 +263,13 @@ _MISSED = {'exosystem_node': re.compile(r'exosystem: (\d+) ticks, (\d+) missed p
 
 
 def _commands(kind: str, dt: float) -> dict:
-    """Return {name: argv} of the three processes: the loop's nodes or the rclpy floor."""
-    if kind == 'loop':
+    """Return {name: argv} of the processes: the loop's nodes (3 or 1) or the rclpy floor."""
+    if kind in ('loop', 'composed'):
         bindir = Path(sys.executable).parent
         args = ['--ros-args', '--params-file', str(harness.SCENARIO), '-p',
                 'timing:=realtime', '-p', f'control_period:={dt:g}']
-        return {exe: [str(bindir / exe)] + args for exe in EXECUTABLES}
+        exes = EXECUTABLES if kind == 'loop' else (COMPOSED,)
+        return {exe: [str(bindir / exe)] + args for exe in exes}
     from lie_regulator_ros.config import load_scenario
     diag_period = load_scenario(str(harness.SCENARIO)).values['regulator']['diagnostics_period']
     script = str(harness.BENCH_DIR / 'ros_pingpong.py')
@@ -362,7 +367,7 @@ def run_rate(hz: int, dt: float, domain: int, window_s: float,
     unused = sum(1 for s in imu_stamps[:-1] if s not in cmd_stamps)
     own = {}
     for exe, pattern in _MISSED.items():
-        m = pattern.search(outputs.get(exe, ''))
+        m = pattern.search(outputs.get(exe, outputs.get(COMPOSED, '')))
         own[exe] = {'ticks_or_steps': int(m.group(1)), 'missed': int(m.group(2))} if m else None
     reg_missed = _diag_delta(monitor.diag, unix0, unix1 + 1.2, 'missed_periods')
     reg_skipped = _diag_delta(monitor.diag, unix0, unix1 + 1.2, 'skipped_ticks')
@@ -398,11 +403,13 @@ def _window_missed(res: dict) -> int:
 def _rows(res: dict, label: str, target: bool) -> list:
     hz, lat, m = res['hz'], res['latency'], res['missed']
     cpu = res['cpu_fraction_of_one_core']
+    processes = ('3 nodes in 1 process' if res['kind'] == 'composed'
+                 else f"{len(cpu) - 1} processes")
     missed = _window_missed(res)
     met = (lat['p99_us'] < TARGET_P99_S * 1e6 and missed == 0) if target else None
     return [
         harness.row(
-            f"ROS real-time loop at {hz} Hz{label}, 3 processes, {res['window_s']:.0f} s: "
+            f"ROS real-time loop at {hz} Hz{label}, {processes}, {res['window_s']:.0f} s: "
             'latency Imu publish -> command receipt',
             f"p50 {harness.fmt_us(lat['p50_us'])}, p99 {harness.fmt_us(lat['p99_us'])}, max "
             f"{harness.fmt_us(lat['max_us'])} ({res['matched']} commands; "
@@ -447,6 +454,8 @@ def run(quick: bool) -> dict:
     plan = [(hz, dt, domain, window, 'loop') for hz, dt, domain in RATES]
     # The floor: the ping-pong nodes in real time at 1 kHz, no computation (what rclpy and
     # Fast DDS cost for the same messages between three processes on this machine).
+    # The same nodes in one process (closed_loop_node): one wake-up per period, not three.
+    plan.append((1000, 0.001, DOMAIN_COMPOSED, window, 'composed'))
     plan.append((1000, 0.001, DOMAIN_FLOOR, window, 'floor'))
     plan.append((1000, 0.001, DOMAIN_SERIALIZED_FLOOR, window, 'serialized_floor'))
     # What the machine allows any 1 kHz timer, measured first while nothing else runs.
@@ -465,10 +474,11 @@ def run(quick: bool) -> dict:
              + ', '.join(f'{k} {v:.0%}' for k, v in res['cpu_fraction_of_one_core'].items())
              + f"; steal {res['steal_fraction']:.1%}")
         results.append(res)
-        label = {'floor': ' (floor: the rclpy ping-pong in real time, no computation)',
+        label = {'composed': f' ({COMPOSED}: exosystem, plant and regulator on one executor)',
+                 'floor': ' (floor: the rclpy ping-pong in real time, no computation)',
                  'serialized_floor': ' (serialised floor: the same ping-pong with '
                  'serialised messages and raw subscriptions)'}.get(kind, '')
-        rows += _rows(res, label, target=hz == 1000 and kind == 'loop')
+        rows += _rows(res, label, target=hz == 1000 and kind in ('loop', 'composed'))
     notes = [
         'ROS real-time: latency = received_timestamp of the command at a monitor node '
         '(this process) - source_timestamp of the Imu sample whose stamp the command '

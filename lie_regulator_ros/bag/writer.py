@@ -12,8 +12,10 @@ ROS-free (pure Python + ``mcap``). The MCAP file is what rosbag2 Jazzy's
 * messages with ``log_time`` = receive time and ``publish_time`` = source time (ns);
 * a metadata record ``rosbag2`` with ``serialized_metadata`` written at open and again at
   close (``SequentialWriter::open``/``close`` call ``update_metadata`` both times);
-* chunked and compressed (zstd by default), message/chunk/metadata indexes and a summary at
-  close.
+* chunked and compressed (zstd by default, at level 1 as rosbag2's MCAP storage compresses:
+  mcap C++ ``CompressionLevel::Default``; mcap-python's writer has its zstd level fixed at
+  3, which costs 1.9x the CPU for the same ratio on the loop's messages: see
+  :class:`_LevelledMcapWriter`), message/chunk/metadata indexes and a summary at close.
 
 Per message, :class:`_ChunkAppender` packs the Message record header and queues the
 record; queued records go into mcap's open chunk in one write, with the chunk index and
@@ -36,6 +38,7 @@ from pathlib import Path
 import struct
 import threading
 import time
+import zlib
 from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Union
 
 from lie_regulator_ros.bag import qos as qos_mod
@@ -49,15 +52,23 @@ from lie_regulator_ros.bag.metadata import write_metadata_file
 from lie_regulator_ros.bag.msgdefs import get_message_definition
 from lie_regulator_ros.bag.msgdefs import MessageDefinition
 from mcap.opcode import Opcode
+from mcap.records import Chunk
+from mcap.records import ChunkIndex
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType
 from mcap.writer import IndexType
 from mcap.writer import Writer as McapWriter
+import zstandard
 
 PROFILE = 'ros2'
 COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE}
 MIN_CHUNK_SIZE = 1024
+#: zstd level of the chunks: 1 as rosbag2 (mcap C++ ``CompressionLevel::Default``).
+DEFAULT_ZSTD_LEVEL = 1
+ZSTD_LEVELS = (1, 22)
+#: mcap-python's own level (``zstandard.compress``): the file is then mcap's, byte for byte.
+MCAP_PYTHON_ZSTD_LEVEL = 3
 #: Messages between two reads of the flush clock in :meth:`BagWriter.write`.
 FLUSH_CHECK_EVERY = 32
 MAX_CHUNK_SIZE = 64 * 1024 * 1024
@@ -73,6 +84,73 @@ except ImportError:
 _MESSAGE_HEADER = struct.Struct('<BQHIQQ')
 _MESSAGE_OPCODE = 0x05
 _MESSAGE_FIXED = 22          # bytes of the record after its length field, without the data
+
+
+class _LevelledMcapWriter(McapWriter):
+    """
+    mcap's ``Writer`` with the zstd level of its chunks chosen (mcap 1.6 fixes it at 3).
+
+    ``Writer.__finalize_chunk`` (called by mcap wherever a chunk is closed: full, flush,
+    finish) is replaced by mcap 1.6's own code with one change, the zstd call; at level 3
+    the file is byte-identical to mcap's (test/bag/test_writer.py).  :meth:`usable` says
+    whether mcap's internals are the expected ones; otherwise the plain ``Writer`` is used.
+    """
+
+    _INTERNALS = ('chunk_builder', 'statistics', 'compression', 'enable_crcs', 'stream',
+                  'record_builder', 'index_types', 'chunk_indices')
+
+    def __init__(self, *args: Any, zstd_level: int, **kwargs: Any) -> None:
+        """Create the mcap writer (mcap's arguments) compressing zstd chunks at zstd_level."""
+        super().__init__(*args, **kwargs)
+        self.zstd_level = zstd_level
+        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
+
+    def usable(self) -> bool:
+        """Return True if mcap's private attributes and methods this class uses exist."""
+        return (all(hasattr(self, f'_Writer__{name}') for name in self._INTERNALS)
+                and callable(getattr(McapWriter, '_Writer__finalize_chunk', None))
+                and callable(getattr(self, '_Writer__flush', None)))
+
+    def _Writer__finalize_chunk(self) -> None:  # noqa: N802 - mcap's name-mangled method
+        builder = self._Writer__chunk_builder
+        if not builder or builder.num_messages == 0:
+            return
+        self._Writer__statistics.chunk_count += 1
+        chunk_data = builder.end()
+        if self._Writer__compression == CompressionType.ZSTD:
+            compression, compressed = 'zstd', self._zstd.compress(chunk_data)
+        elif self._Writer__compression == CompressionType.LZ4:
+            import lz4.frame
+            compression, compressed = 'lz4', lz4.frame.compress(chunk_data)
+        else:
+            compression, compressed = '', chunk_data
+        chunk = Chunk(compression=compression, data=compressed,
+                      message_start_time=builder.message_start_time,
+                      message_end_time=builder.message_end_time,
+                      uncompressed_crc=(zlib.crc32(chunk_data)
+                                        if self._Writer__enable_crcs else 0),
+                      uncompressed_size=len(chunk_data))
+        records, stream = self._Writer__record_builder, self._Writer__stream
+        self._Writer__flush()
+        chunk_start_offset = stream.tell()
+        chunk.write(records)
+        index = ChunkIndex(message_start_time=chunk.message_start_time,
+                           message_end_time=chunk.message_end_time,
+                           chunk_start_offset=chunk_start_offset, chunk_length=records.count,
+                           message_index_offsets={}, message_index_length=0,
+                           compression=chunk.compression, compressed_size=len(compressed),
+                           uncompressed_size=chunk.uncompressed_size)
+        self._Writer__flush()
+        message_index_start_offset = stream.tell()
+        if self._Writer__index_types & IndexType.MESSAGE:
+            for channel_id, message_index in builder.message_indices.items():
+                index.message_index_offsets[channel_id] = (message_index_start_offset
+                                                           + records.count)
+                message_index.write(records)
+        index.message_index_length = records.count
+        self._Writer__flush()
+        self._Writer__chunk_indices.append(index)
+        builder.reset()
 
 
 class _PyRecordQueue:
@@ -261,7 +339,7 @@ class BagWriter:
                  ros_distro: Optional[str] = None,
                  definitions: Optional[Callable[[str], MessageDefinition]] = None,
                  clock: Callable[[], float] = time.monotonic, fast_path: bool = True,
-                 native: bool = True) -> None:
+                 native: bool = True, zstd_level: int = DEFAULT_ZSTD_LEVEL) -> None:
         """
         Create the bag directory and the MCAP file and write the header.
 
@@ -279,8 +357,10 @@ class BagWriter:
         :param fast_path: append messages with :class:`_ChunkAppender` (False: mcap's
             ``add_message``; the file is the same).
         :param native: the appender's queue compiled (``_mcap_native``) when it is built.
-        :raises ValueError: for an out-of-range ``chunk_size``/``flush_period`` or unknown
-            ``compression``.
+        :param zstd_level: zstd level of the chunks (``compression: zstd``), in [1, 22];
+            default 1 as rosbag2; 3 gives mcap-python's file.
+        :raises ValueError: for an out-of-range ``chunk_size``/``flush_period``/``zstd_level``
+            or unknown ``compression``.
         :raises FileExistsError: if the bag already exists.
         """
         if compression not in COMPRESSIONS:
@@ -291,6 +371,10 @@ class BagWriter:
                              f'bytes, got {chunk_size!r}')
         if not flush_period > 0:
             raise ValueError(f'flush_period must be > 0 s, got {flush_period!r}')
+        if isinstance(zstd_level, bool) or not isinstance(zstd_level, int) \
+                or not ZSTD_LEVELS[0] <= zstd_level <= ZSTD_LEVELS[1]:
+            raise ValueError(f'zstd_level must be an integer in [{ZSTD_LEVELS[0]}, '
+                             f'{ZSTD_LEVELS[1]}], got {zstd_level!r}')
         self.path = Path(bag_dir)
         self.mcap_name = mcap_name or default_mcap_name(self.path)
         self.mcap_path = self.path / self.mcap_name
@@ -305,10 +389,14 @@ class BagWriter:
         self._definitions = definitions or get_message_definition
         self._lock = threading.RLock()
         self._stream = open(self.mcap_path, 'xb')
-        self._mcap = McapWriter(
-            self._stream, chunk_size=self.chunk_size, compression=COMPRESSIONS[compression],
-            index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
-            use_chunking=True, use_statistics=True, use_summary_offsets=True)
+        options = dict(chunk_size=self.chunk_size, compression=COMPRESSIONS[compression],
+                       index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
+                       use_chunking=True, use_statistics=True, use_summary_offsets=True)
+        self._mcap = _LevelledMcapWriter(self._stream, zstd_level=zstd_level, **options)
+        if not self._mcap.usable():
+            self._mcap = McapWriter(self._stream, **options)
+        #: The zstd level the chunks get (mcap's 3 if its internals are not the expected ones).
+        self.zstd_level = getattr(self._mcap, 'zstd_level', MCAP_PYTHON_ZSTD_LEVEL)
         self._mcap.start(profile=PROFILE, library=LIBRARY)
         appender = (_ChunkAppender.attach(self._mcap, self.chunk_size, native)
                     if fast_path else None)

@@ -19,7 +19,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence, Union
 
 from builtin_interfaces.msg import Time as TimeMsg
 import numpy as np
@@ -28,6 +28,8 @@ from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
+from rclpy.clock import Clock
+from rclpy.clock import ClockType
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor
@@ -38,6 +40,7 @@ from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos import QoSProfile
+from rclpy.task import Future
 from rclpy.qos import ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
@@ -345,31 +348,41 @@ class Throttle:
 
 class RealtimeTicker:
     """
-    Count control periods of a real-time timer: how many are due and how many were missed.
+    Count the control periods of a real-time timer: which period a tick is for, which missed.
 
-    ``due(now_ns)`` returns the step index the node should be at; a tick that arrives more
-    than one period late has skipped periods, counted in ``missed``.
+    Each call of :meth:`due` is one timer tick, at least one period after the previous one
+    (rcl skips the calls a late timer could not make, keeping its phase).  The period grid
+    is anchored at the least late tick seen: a timer's latency is >= 0, so a tick less late
+    than the first one is on time (anchoring at the first tick took it for a repeat of the
+    previous period, then counted the next tick as a missed period).  A tick one or more
+    whole periods behind the grid means that many periods were skipped: counted in
+    ``missed``.
     """
 
     def __init__(self, dt_ns: int) -> None:
         """Start at the first call of :meth:`due`."""
         self.dt_ns = dt_ns
-        self.start_ns: Optional[int] = None
+        self.start_ns: Optional[int] = None     # the grid: period j starts at start + j dt
         self.missed = 0
         self.ticks = 0
         self.max_late_s = 0.0
 
     def due(self, now_ns: int, current: int) -> int:
-        """Return the step that is due at now_ns (>= current), counting missed periods."""
-        if self.start_ns is None:
-            self.start_ns = now_ns
+        """Return the step that is due at now_ns (> current after the first tick)."""
         self.ticks += 1
-        target = max(current, (now_ns - self.start_ns) // self.dt_ns)
-        if target > current + 1:
-            self.missed += int(target - current - 1)
-        late = (now_ns - self.start_ns - target * self.dt_ns) / _NS
-        self.max_late_s = max(self.max_late_s, late)
-        return int(target)
+        if self.start_ns is None:
+            self.start_ns = now_ns - current * self.dt_ns
+            return current
+        target = current + 1
+        late = now_ns - (self.start_ns + target * self.dt_ns)
+        if late < 0:
+            self.start_ns += late
+            late = 0
+        skipped = late // self.dt_ns
+        self.missed += int(skipped)
+        target += int(skipped)
+        self.max_late_s = max(self.max_late_s, (late - skipped * self.dt_ns) / _NS)
+        return target
 
 
 # ------------------------------------------------------------------------------- executors
@@ -393,6 +406,50 @@ def make_executor(context: Context, kind: str = DEFAULT_EXECUTOR) -> Executor:
     raise ValueError(f'executor: must be one of {", ".join(EXECUTORS)}, got {kind!r}')
 
 
+def spin_until(executor: Executor, done: Callable[[], bool], timeout: Optional[float] = None,
+               poll: float = 0.1, wake: Optional[Future] = None) -> bool:
+    """
+    Spin `executor` until done() or `timeout` seconds (wall) pass; return done().
+
+    The executor runs its own loop (``spin_until_future_complete``) instead of one
+    Python-level ``spin_once`` per event, which cost three nodes in one process at 1 kHz
+    about 0.1 ms of CPU per period (measured, docs/nodes.md).  A steady-clock timer on the
+    executor's first node checks done() every `poll` s, and the future `wake` (if given)
+    ends the spin when it completes: rclpy 7.1's EventsExecutor does not return at the
+    timeout of ``spin_until_future_complete`` while events keep coming, so neither a
+    deadline nor a stop request can rely on that timeout.
+    """
+    deadline = None if timeout is None else time.monotonic() + timeout
+    if done():
+        return True
+    finished = Future()
+
+    def check(*_args: Any) -> None:
+        late = deadline is not None and time.monotonic() >= deadline
+        if not finished.done() and (late or done()):
+            finished.set_result(True)
+
+    def woken(_future: Future) -> None:
+        if not finished.done():
+            finished.set_result(True)
+
+    nodes = executor.get_nodes()
+    timer = (nodes[0].create_timer(poll, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+             if nodes else None)
+    if wake is not None:
+        wake.add_done_callback(woken)
+    try:
+        while not finished.done():
+            left = poll if deadline is None else min(poll, deadline - time.monotonic())
+            if left > 0.0:
+                executor.spin_until_future_complete(finished, timeout_sec=left)
+            check()
+    finally:
+        if timer is not None:
+            nodes[0].destroy_timer(timer)
+    return done()
+
+
 def parameter_help(sections: Sequence[str]) -> str:
     """Return the text listing the ROS parameters of `sections` for --help."""
     lines = ['ROS parameters (params-file sections /** and the node name, or -p name:=value):']
@@ -403,21 +460,25 @@ def parameter_help(sections: Sequence[str]) -> str:
     return '\n'.join(lines)
 
 
-def run_node(prog: str, description: str, section: str,
-             factory: Callable[[Context], Node], args: Optional[Sequence[str]] = None) -> int:
+def run_node(prog: str, description: str, section: Union[str, Sequence[str]],
+             factory: Callable[[Context], Union[Node, Sequence[Node]]],
+             args: Optional[Sequence[str]] = None) -> int:
     """
-    Run one node as an executable until SIGINT/SIGTERM; return the exit code.
+    Run one node (or several on one executor) as an executable until SIGINT/SIGTERM.
 
-    `args` are the command-line arguments without the program name (default sys.argv[1:]);
-    everything from ``--ros-args`` on goes to ROS.  ``--help`` prints the usage and the
-    parameters and returns 0 without initialising ROS.  A bad parameter prints
-    '<prog>: error: <section.name: reason>' and returns 2; a clean shutdown returns 0.
+    Returns the exit code.  `args` are the command-line arguments without the program name
+    (default sys.argv[1:]); everything from ``--ros-args`` on goes to ROS (every node of
+    the process reads it, each its own params-file section).  ``--help`` prints the usage
+    and the parameters of `section` (a section or a list of them) and returns 0 without
+    initialising ROS.  A bad parameter prints '<prog>: error: <section.name: reason>' and
+    returns 2; a clean shutdown returns 0.
     """
+    sections = (section,) if isinstance(section, str) else tuple(section)
     argv = list(sys.argv[1:] if args is None else args)
     ros_start = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
     parser = argparse.ArgumentParser(
         prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=parameter_help((config.SHARED, section)) + '\n\nExample: ' + prog
+        epilog=parameter_help((config.SHARED, *sections)) + '\n\nExample: ' + prog
         + ' --ros-args --params-file config/paper_so3_backstepping.yaml')
     parser.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
                         help=f'rclpy executor (default {DEFAULT_EXECUTOR})')
@@ -430,20 +491,21 @@ def run_node(prog: str, description: str, section: str,
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     context = Context()
-    node = None
+    nodes: list[Node] = []
     executor = None
     try:
         rclpy.init(args=[prog] + argv[ros_start:], context=context,
                    signal_handler_options=SignalHandlerOptions.NO)
         try:
-            node = factory(context)
+            made = factory(context)
         except NodeConfigError as err:
             print(f'{prog}: error: {err}', file=sys.stderr)
             return 2
+        nodes = [made] if isinstance(made, Node) else list(made)
         executor = make_executor(context, options.executor)
-        executor.add_node(node)
-        while not stop.is_set() and context.ok():
-            executor.spin_once(timeout_sec=0.1)
+        for node in nodes:
+            executor.add_node(node)
+        spin_until(executor, lambda: stop.is_set() or not context.ok())
         # Stages on stderr, so that a shutdown that hangs shows where.
         print(f'{prog}: stopping', file=sys.stderr, flush=True)
         return 0
@@ -451,7 +513,7 @@ def run_node(prog: str, description: str, section: str,
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
             print(f'{prog}: executor shut down', file=sys.stderr, flush=True)
-        if node is not None:
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown(context=context)
         for sig, handler in previous.items():

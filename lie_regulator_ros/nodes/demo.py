@@ -33,7 +33,6 @@ from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rclpy.context import Context
-from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
@@ -48,6 +47,7 @@ from .common import make_executor
 from .common import MessageInfoCallback
 from .common import NodeConfigError
 from .common import quaternion_to_matrix
+from .common import spin_until
 from .common import StepClock
 from .common import vector3
 
@@ -162,17 +162,6 @@ class LoopMonitor(Node):
         err = np.array([3.0 - np.trace(self.truth[k].T @ self.reference[k] @ X_r_inv)
                         for k in ks])
         return ks, err
-
-
-def spin_until(executor: Executor, done: Callable[[], bool], timeout: float,
-               step: float = 0.01) -> bool:
-    """Spin `executor` until done() or `timeout` seconds (wall) pass; return done()."""
-    deadline = time.monotonic() + timeout
-    while not done():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=step)
-    return True
 
 
 def publishers_matched(nodes: Iterable[Node]) -> bool:
@@ -370,7 +359,7 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
             return plant.endpoints_matched() and publishers_matched(loop_nodes)
 
         if not spin_until(executor, lambda: ready() or stop.signum is not None,
-                          timeout=20.0):
+                          timeout=20.0, poll=0.01):
             say('demo: warning: endpoints not all matched after 20 s; starting anyway '
                 '(the watchdog re-publishes lost steps)')
         n_steps = plant.last_step
@@ -389,12 +378,17 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
                     interrupted = True
                     say(f'demo: {signal.Signals(stop.signum).name} received; closing')
                     break
-                executor.spin_once(timeout_sec=0.1)
+                spin_until(executor, lambda: (
+                    plant.finished or stop.signum is not None
+                    or plant.k >= next_report * n_steps
+                    or (deadline is not None and time.perf_counter() > deadline)),
+                    poll=0.05, wake=plant.finished_future)
                 if plant.k >= next_report * n_steps:
                     wall = time.perf_counter() - start
                     say(f'demo: t = {plant.steps.time_of(plant.k):8.2f} s  '
                         f'({plant.k / max(wall, 1e-9):6.0f} steps/s)')
-                    next_report += 0.1
+                    while plant.k >= next_report * n_steps:
+                        next_report += 0.1
                 if deadline is not None and time.perf_counter() > deadline:
                     break
         except KeyboardInterrupt:
@@ -404,7 +398,7 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
         # Let the last step's outputs reach the monitor and the recorder.
         last = plant.k
         spin_until(executor, lambda: len(monitor.metrics) > last and last in monitor.truth,
-                   timeout=2.0)
+                   timeout=2.0, poll=0.01)
         spin_until(executor, lambda: False, timeout=0.05)
         bag_path = None
         if recorder is not None:

@@ -31,6 +31,7 @@ from ..sim.faults import Message
 from ..sim.faults import message_normal
 from .common import make_executor
 from .common import set_vector3
+from .common import spin_until
 from .common import vector3
 
 #: rule(step or sequence number, channel) -> True to drop / corrupt that message.
@@ -119,15 +120,6 @@ def _nan_x(msg: Any, channel: int) -> None:
     target.x = float('nan')
 
 
-def _spin_until(executor: Any, done: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not done():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=0.01)
-    return True
-
-
 def run_lockstep_with_faults(path: str, duration: float, context: Context, *,
                              faults: Optional[FaultModel] = None,
                              drop_when: Optional[Rule] = None,
@@ -184,13 +176,14 @@ def run_lockstep_with_faults(path: str, duration: float, context: Context, *,
                 return False
             return plant.endpoints_matched() and publishers_matched(loop)
 
-        _spin_until(executor, ready, 20.0)
+        spin_until(executor, ready, 20.0, poll=0.01)
         start = time.monotonic()
         plant.start()
-        _spin_until(executor, lambda: plant.finished, timeout)
+        spin_until(executor, lambda: plant.finished, timeout, wake=plant.finished_future)
         last = plant.k
-        _spin_until(executor, lambda: last in monitor.truth and last in monitor.command, 2.0)
-        _spin_until(executor, lambda: False, 0.2)
+        spin_until(executor, lambda: last in monitor.truth and last in monitor.command, 2.0,
+                   poll=0.01)
+        spin_until(executor, lambda: False, 0.2)
         return {'monitor': monitor, 'plant': plant, 'regulator': reg, 'faults': injector,
                 'completed': plant.finished, 'wall_s': time.monotonic() - start,
                 'truth': np.array([monitor.truth[k] for k in sorted(monitor.truth)])}

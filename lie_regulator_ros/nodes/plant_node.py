@@ -37,6 +37,7 @@ from geometry_msgs.msg import WrenchStamped
 import numpy as np
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
+from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
@@ -96,6 +97,8 @@ class PlantNode(LoopNode):
         self.last_step = int(round(duration / self.steps.dt)) if duration > 0 else None
         self.started = False
         self.finished = False
+        # Done when the plant finishes: executors can spin on it (demo, bench).
+        self.finished_future = Future()
         self.measured = False      # measurements of step k published
         self.command: np.ndarray = np.zeros(self.group.tangent_dim)
         self.command_timeout_ns = int(round(values['command_timeout'] * 1e9))
@@ -266,9 +269,7 @@ class PlantNode(LoopNode):
             return
         self.command = np.array(command)
         if self.last_step is not None and self.k >= self.last_step:
-            self.finished = True
-            self.get_logger().info(f'plant: finished after {self.k} steps '
-                                   f'({self.steps.time_of(self.k)} s)')
+            self._finish(f' ({self.steps.time_of(self.k)} s)')
             return
         self.state = self.plant.advance(self.state, command, self.steps.dt)
         self.k += 1
@@ -276,6 +277,11 @@ class PlantNode(LoopNode):
         self._dirs = {}
         self._progress()
         self._publish_clock()
+
+    def _finish(self, detail: str) -> None:
+        self.finished = True
+        self.get_logger().info(f'plant: finished after {self.k} steps{detail}')
+        self.finished_future.set_result(self.k)
 
     # ---------------------------------------------------------------------- measurement
     def _measure_and_publish(self, stamp_ns: int, inertial: list) -> None:
@@ -322,9 +328,8 @@ class PlantNode(LoopNode):
             self.k += 1
         if self.last_step is not None and self.k >= self.last_step:
             if not self.finished:
-                self.finished = True
                 self._timer.cancel()
-                self.get_logger().info(f'plant: finished after {self.k} steps')
+                self._finish('')
             return
         if len(self._latest_dirs) == self.nu:
             self._measure_and_publish(

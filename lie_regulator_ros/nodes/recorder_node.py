@@ -66,9 +66,13 @@ from lie_regulator_ros.bag.rostypes import import_message_type
 from lie_regulator_ros.bag.rostypes import type_hash_string
 from lie_regulator_ros.bag.writer import BagWriter
 from lie_regulator_ros.bag.writer import COMPRESSIONS
+from lie_regulator_ros.bag.writer import DEFAULT_ZSTD_LEVEL
 from lie_regulator_ros.bag.writer import MAX_CHUNK_SIZE
+from lie_regulator_ros.bag.writer import MCAP_PYTHON_ZSTD_LEVEL
 from lie_regulator_ros.bag.writer import MIN_CHUNK_SIZE
+from lie_regulator_ros.bag.writer import ZSTD_LEVELS
 from lie_regulator_ros.nodes.common import MessageInfoCallback
+from lie_regulator_ros.nodes.common import spin_until
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
@@ -191,6 +195,11 @@ PARAMETERS: Dict[str, Any] = {
         'MCAP chunk compression: one of ' + ', '.join(sorted(COMPRESSIONS)) + '.',
         ParameterType.PARAMETER_STRING,
         additional_constraints='one of: ' + ', '.join(sorted(COMPRESSIONS)))),
+    'zstd_level': (DEFAULT_ZSTD_LEVEL, _descriptor(
+        f'zstd level of the chunks (compression zstd), in [{ZSTD_LEVELS[0]}, {ZSTD_LEVELS[1]}]; '
+        f'{DEFAULT_ZSTD_LEVEL} as rosbag2, {MCAP_PYTHON_ZSTD_LEVEL} as mcap-python.',
+        ParameterType.PARAMETER_INTEGER,
+        integer_range=[IntegerRange(from_value=ZSTD_LEVELS[0], to_value=ZSTD_LEVELS[1])])),
     'flush_period': (1.0, _descriptor(
         'Seconds after which a partial chunk is written to disk (bounds the loss on kill -9), '
         'in [0.05, 60].',
@@ -243,8 +252,9 @@ class Recorder(Node):
     def __init__(self, *, bag_path: Optional[str] = None, topics: Optional[Sequence[str]] = None,
                  exclude_topics: Optional[Sequence[str]] = None,
                  poll_period: Optional[float] = None, chunk_size: Optional[int] = None,
-                 compression: Optional[str] = None, flush_period: Optional[float] = None,
-                 history_depth: Optional[int] = None, drain_batch: Optional[int] = None,
+                 compression: Optional[str] = None, zstd_level: Optional[int] = None,
+                 flush_period: Optional[float] = None, history_depth: Optional[int] = None,
+                 drain_batch: Optional[int] = None,
                  start_paused: Optional[bool] = None,
                  custom_data: Optional[Dict[str, str]] = None, tap: Sequence[Node] = (),
                  node_name: str = NODE_NAME,
@@ -262,7 +272,8 @@ class Recorder(Node):
         """
         given = {'bag_path': bag_path, 'topics': topics, 'exclude_topics': exclude_topics,
                  'poll_period': poll_period, 'chunk_size': chunk_size,
-                 'compression': compression, 'flush_period': flush_period,
+                 'compression': compression, 'zstd_level': zstd_level,
+                 'flush_period': flush_period,
                  'history_depth': history_depth, 'drain_batch': drain_batch,
                  'start_paused': start_paused}
         overrides = list(parameter_overrides or [])
@@ -291,7 +302,7 @@ class Recorder(Node):
             cfg = self._config
             self._writer = BagWriter(
                 cfg['bag_path'], chunk_size=cfg['chunk_size'], compression=cfg['compression'],
-                flush_period=cfg['flush_period'],
+                zstd_level=cfg['zstd_level'], flush_period=cfg['flush_period'],
                 custom_data={'recorder': 'lie_regulator_ros.recorder_node',
                              **{str(k): str(v) for k, v in (custom_data or {}).items()}})
         except BaseException:
@@ -337,6 +348,7 @@ class Recorder(Node):
                 f"(allowed: {', '.join(sorted(COMPRESSIONS))})")
         checks = (('poll_period', 0.01, 60.0), ('flush_period', 0.05, 60.0),
                   ('chunk_size', MIN_CHUNK_SIZE, MAX_CHUNK_SIZE),
+                  ('zstd_level', ZSTD_LEVELS[0], ZSTD_LEVELS[1]),
                   ('history_depth', 0, MAX_HISTORY_DEPTH),
                   ('drain_batch', 0, MAX_HISTORY_DEPTH))
         for name, low, high in checks:
@@ -742,8 +754,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
             return 2
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(recorder)
-        while not stop.is_set() and context.ok():
-            executor.spin_once(timeout_sec=0.1)
+        spin_until(executor, lambda: stop.is_set() or not context.ok())
         if context.ok():
             _drain(executor, recorder)
         return 0

@@ -242,8 +242,8 @@ def test_signal_during_demo_recording_leaves_a_complete_bag(tmp_path, ros_env, s
 def test_kill9_during_demo_recording_then_bag_recover(tmp_path, ros_env, capsys):
     proc = _demo_process(['--out', str(tmp_path / 'run'), '--no-plots'], tmp_path, ros_env)
     try:
-        for line in proc.stdout:
-            if line.startswith('demo: t =') and '80.00 s' in line:   # 20 %, ~ 10 s of bag
+        for line in proc.stdout:       # the progress line at 20 % (t >= 80 s), ~ 10 s of bag
+            if line.startswith('demo: t =') and float(line.split()[3]) >= 80.0:
                 break
         proc.kill()
         proc.wait(timeout=10)

@@ -143,6 +143,7 @@ def test_topic_list_selects_topics(tmp_path, ros_context, executor, spin_until):
 @pytest.mark.parametrize('kwargs, name, allowed', [
     ({'compression': 'gzip'}, 'compression', 'lz4, none, zstd'),
     ({'chunk_size': 10}, 'chunk_size', '1024'),
+    ({'zstd_level': 0}, 'zstd_level', '[1, 22]'),
     ({'poll_period': 0.0}, 'poll_period', '0.01'),
     ({'topics': ['not/absolute']}, 'topics', 'absolute topic name'),
     ({'start_paused': 'yes'}, 'start_paused', 'true or false'),

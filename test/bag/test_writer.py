@@ -249,6 +249,10 @@ def test_writer_refuses_bad_arguments(tmp_path):
         BagWriter(tmp_path / 'a', compression='gzip')
     with pytest.raises(ValueError, match='chunk_size'):
         BagWriter(tmp_path / 'b', chunk_size=10)
+    for level in (0, 23, 1.0, True):
+        with pytest.raises(ValueError, match=r'zstd_level must be an integer in \[1, 22\]'):
+            BagWriter(tmp_path / 'b', zstd_level=level)
+    assert not (tmp_path / 'b').exists()
     _write_bag(tmp_path / 'c', count=1)
     with pytest.raises(FileExistsError):
         BagWriter(tmp_path / 'c')
@@ -339,18 +343,63 @@ def test_any_truncation_reads_a_prefix(tmp_path):
     assert previous > 100
 
 
-@pytest.mark.parametrize('compression', ['zstd', 'none'])
-def test_fast_append_path_writes_the_same_file_as_mcap_add_message(tmp_path, compression):
-    """_ChunkAppender (compiled and Python queue) = mcap's Writer.add_message, byte for byte."""
+def _random_messages(n: int = 3000) -> list:
     import random
 
     rng = random.Random(7)
     messages = []
-    for k in range(3000):
+    for k in range(n):
         topic = rng.choice(['/a', '/b', '/c'])
         log_time = 10**9 + k * 1000 + rng.randint(-5000, 5000)   # not always in order
         data = bytes(rng.randrange(256) for _ in range(rng.randint(0, 300)))
         messages.append((topic, data, log_time, log_time - rng.randint(0, 50), k % 7))
+    return messages
+
+
+def _write_random_bag(bag, messages, compression, **options) -> bytes:
+    ticks = iter(range(10**6))
+    writer = BagWriter(bag, chunk_size=4096, compression=compression,
+                       clock=lambda: float(next(ticks)), flush_period=1e9,
+                       mcap_name='run.mcap', **options)
+    for name in ('/a', '/b', '/c'):
+        writer.add_topic(name, 'std_msgs/msg/String', type_description_hash=HASH)
+    for topic, data, log_time, publish_time, seq in messages:
+        writer.write(topic, data, log_time, publish_time, seq)
+    writer.flush()
+    writer.write(*messages[0][:2], messages[0][2] + 10**8)
+    writer.close()
+    return (bag / writer.mcap_name).read_bytes()
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'none'])
+def test_zstd_level_3_writes_mcap_pythons_file_and_level_1_the_same_records(
+        tmp_path, compression, monkeypatch):
+    """Our chunk finalisation at level 3 = mcap 1.6's own, byte for byte; level 1 differs."""
+    messages = _random_messages(2000)
+    levelled = _write_random_bag(tmp_path / 'ours3', messages, compression, zstd_level=3)
+    level1 = _write_random_bag(tmp_path / 'ours1', messages, compression)
+    with monkeypatch.context() as patch:
+        patch.setattr(writer_module._LevelledMcapWriter, 'usable', lambda self: False)
+        plain = BagWriter(tmp_path / 'probe')
+        assert plain.zstd_level == 3 and type(plain._mcap) is writer_module.McapWriter
+        plain.close()
+        mcaps = _write_random_bag(tmp_path / 'mcap', messages, compression, zstd_level=1)
+    assert levelled == mcaps
+    assert (level1 == mcaps) is (compression == 'none')
+
+    def records(data):
+        import io
+        return [(c.topic, m.data, m.log_time, m.publish_time, m.sequence)
+                for _, c, m in make_reader(io.BytesIO(data)).iter_messages(log_time_order=False)]
+    assert records(level1) == records(mcaps) and len(records(level1)) == 2001
+    if compression == 'zstd':
+        assert len(level1) < 1.1 * len(mcaps)      # about the same ratio
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'none'])
+def test_fast_append_path_writes_the_same_file_as_mcap_add_message(tmp_path, compression):
+    """_ChunkAppender (compiled and Python queue) = mcap's Writer.add_message, byte for byte."""
+    messages = _random_messages()
     files = []
     for fast, native in ((True, True), (True, False), (False, False)):
         bag = tmp_path / f'bag_{fast}_{native}'

@@ -1,5 +1,5 @@
 """
-The three executables as separate processes, as ``ros2 run`` starts them.
+The executables as processes, as ``ros2 run`` starts them: three, or ``closed_loop_node``.
 
 They run the venv's console scripts (``.venv/bin/exosystem_node`` etc., what pip installs
 from setup.py's CONSOLE_SCRIPTS and what ``ros2 run`` executes from ``lib/<package>`` after a
@@ -11,7 +11,7 @@ after logging its shutdown line.
 Horizon 100 s of simulated time (10 000 lockstep steps, ~30 s here): the sampled-data loop
 takes tr(I - R_e) from 3.9 to at most 3e-3 over [90 s, 100 s] and 5e-4 at 100 s (simulator
 with the default linear command prediction; 1e-6 by 300 s), and the lockstep run over
-three processes must equal the simulator to 1e-9.
+processes must equal the simulator to 1e-9.
 """
 
 import os
@@ -32,6 +32,8 @@ from lie_regulator_ros.sim.closed_loop import simulate
 from .conftest import BACKSTEPPING, REPO
 
 EXECUTABLES = ('exosystem_node', 'plant_node', 'regulator_node')
+# closed_loop_node: the same three nodes in one process (manual composition).
+CONFIGURATIONS = {'three_processes': EXECUTABLES, 'one_process': ('closed_loop_node',)}
 DURATION = 100.0
 
 
@@ -46,7 +48,8 @@ def _command(exe):
 # Three DDS processes on a loaded 2-core machine: one rerun absorbs a rare slow shutdown
 # (seen once in CI: a regulator_node not out 30 s after SIGINT); a real failure fails twice.
 @pytest.mark.flaky(reruns=1, reruns_delay=2)
-def test_three_processes_converge_and_exit_cleanly(ros_context, ros_env):
+@pytest.mark.parametrize('configuration', CONFIGURATIONS)
+def test_processes_converge_and_exit_cleanly(ros_context, ros_env, configuration):
     steps = StepClock(1.0, 0.01)
     monitor = LoopMonitor(steps, context=ros_context)
     executor = make_executor(ros_context)
@@ -54,9 +57,9 @@ def test_three_processes_converge_and_exit_cleanly(ros_context, ros_env):
     n = int(round(DURATION / steps.dt))
     procs = {}
     try:
-        for exe in EXECUTABLES:
+        for exe in CONFIGURATIONS[configuration]:
             args = _command(exe) + ['--ros-args', '--params-file', str(BACKSTEPPING)]
-            if exe == 'plant_node':
+            if exe in ('plant_node', 'closed_loop_node'):
                 # start_delay: the monitor in this process may be discovered last.
                 args += ['-p', f'duration:={DURATION}', '-p', 'start_delay:=4.0']
             procs[exe] = subprocess.Popen(args, env=ros_env, cwd=REPO,
@@ -87,8 +90,9 @@ def test_three_processes_converge_and_exit_cleanly(ros_context, ros_env):
         for exe, proc in procs.items():
             assert proc.returncode == 0, (exe, proc.returncode, outputs[exe])
             assert 'Traceback' not in outputs[exe], outputs[exe]
-        assert f'plant: finished after {n} steps' in outputs['plant_node']
-        assert f'plant: {n} steps' in outputs['plant_node']     # logged by destroy_node
+        plant_out = outputs['plant_node' if 'plant_node' in outputs else 'closed_loop_node']
+        assert f'plant: finished after {n} steps' in plant_out
+        assert f'plant: {n} steps' in plant_out     # logged by destroy_node
     finally:
         for proc in procs.values():
             if proc.poll() is None:

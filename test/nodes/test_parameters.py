@@ -44,6 +44,9 @@ BAD_EXE = [('exosystem_node', 'harmonic_frequencies:=[-1.0]',
             'exosystem.harmonic_frequencies[0]: must be > 0'),
            ('plant_node', 'watchdog_period:=0.0', 'plant.watchdog_period: must be >= 0.01'),
            ('regulator_node', 'diagnostics_period:=0.0',
+            'regulator.diagnostics_period: must be > 0 and <= 3600, got 0.0'),
+           # The composed process: the node made last refuses, after two were made.
+           ('closed_loop_node', 'diagnostics_period:=0.0',
             'regulator.diagnostics_period: must be > 0 and <= 3600, got 0.0')]
 
 
@@ -61,7 +64,8 @@ def test_executables_exit_2_naming_the_parameter(ros_env):
         assert 'Traceback' not in err, err
 
 
-@pytest.mark.parametrize('exe', ['exosystem_node', 'plant_node', 'regulator_node'])
+@pytest.mark.parametrize('exe', ['exosystem_node', 'plant_node', 'regulator_node',
+                                 'closed_loop_node'])
 def test_help_does_not_start_ros(exe):
     out = subprocess.run([sys.executable, '-m', f'lie_regulator_ros.nodes.{exe}', '--help'],
                          capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
