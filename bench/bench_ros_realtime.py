@@ -36,10 +36,12 @@ QoS, as published), ``command/torque`` (reliable) and ``/diagnostics``.  After a
 
 The floor: the same at 1 kHz with the three ping-pong processes of bench/ros_pingpong.py
 in real time (``--realtime-period``: timers, the loop's messages and real-time QoS, no
-computation), under the same monitor, with message objects and (``--serialized``) with
-serialised messages and raw subscriptions as the package's nodes use.  ROS runs with
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on domains 92 (500 Hz), 93 (1 kHz), 95 (1 kHz,
-``closed_loop_node``), 98 (floor) and 99 (serialised floor).
+computation), under the same monitor, with serialised messages and raw subscriptions
+(``--serialized``) as the package's nodes use.  (The message-object floor, kind 'floor',
+is left out of ``run`` to keep ``make bench`` under 10 minutes; in the runs of 2026-12-13
+it missed 92-765 plant periods of 30 000, the serialised floor 28-1757: the same picture.)
+ROS runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on domains 92 (500 Hz), 93 (1 kHz),
+95 (1 kHz, ``closed_loop_node``), 98 (floor) and 99 (serialised floor).
 
 The machine's floor, without ROS: ``cyclictest`` (rt-tests, the standard Linux timer
 latency test; ``apt install rt-tests``) wakes one SCHED_FIFO thread per CPU every 1 ms for
@@ -406,7 +408,8 @@ def _rows(res: dict, label: str, target: bool) -> list:
     processes = ('3 nodes in 1 process' if res['kind'] == 'composed'
                  else f"{len(cpu) - 1} processes")
     missed = _window_missed(res)
-    met = (lat['p99_us'] < TARGET_P99_S * 1e6 and missed == 0) if target else None
+    # The target's two parts, each on its own row: the latency, and no missed period.
+    met = lat['p99_us'] < TARGET_P99_S * 1e6 if target else None
     return [
         harness.row(
             f"ROS real-time loop at {hz} Hz{label}, {processes}, {res['window_s']:.0f} s: "
@@ -414,7 +417,7 @@ def _rows(res: dict, label: str, target: bool) -> list:
             f"p50 {harness.fmt_us(lat['p50_us'])}, p99 {harness.fmt_us(lat['p99_us'])}, max "
             f"{harness.fmt_us(lat['max_us'])} ({res['matched']} commands; "
             f"{res['imu_samples']} Imu samples of {res['expected_periods']:.0f} periods)",
-            '-', None, 'p99 < 1 ms and no missed period' if target else 'report', met,
+            '-', None, 'p99 < 1 ms' if target else 'report', met,
             **{k: lat[k] for k in ('p50_us', 'p99_us', 'max_us')}, missed=missed),
         harness.row(
             f'ROS real-time loop at {hz} Hz{label}: missed control periods in the window',
@@ -449,14 +452,13 @@ def _floor_row(floor: dict) -> dict:
 
 
 def run(quick: bool) -> dict:
-    """Run the benchmark: 500 Hz and 1 kHz, 30 s windows (quick: 5 s); the 1 kHz floor."""
+    """Run the benchmark: 500 Hz and 1 kHz (3 and 1 processes), 30 s windows; the floors."""
     window = 5.0 if quick else 30.0
     plan = [(hz, dt, domain, window, 'loop') for hz, dt, domain in RATES]
-    # The floor: the ping-pong nodes in real time at 1 kHz, no computation (what rclpy and
-    # Fast DDS cost for the same messages between three processes on this machine).
     # The same nodes in one process (closed_loop_node): one wake-up per period, not three.
     plan.append((1000, 0.001, DOMAIN_COMPOSED, window, 'composed'))
-    plan.append((1000, 0.001, DOMAIN_FLOOR, window, 'floor'))
+    # The floor: the ping-pong nodes in real time at 1 kHz, no computation (what rclpy and
+    # Fast DDS cost for the same serialised messages between three processes here).
     plan.append((1000, 0.001, DOMAIN_SERIALIZED_FLOOR, window, 'serialized_floor'))
     # What the machine allows any 1 kHz timer, measured first while nothing else runs.
     floor = machine_floor(CYCLICTEST_S / 2 if quick else CYCLICTEST_S)
