@@ -447,6 +447,8 @@ def spin_until(executor: Executor, done: Callable[[], bool], timeout: Optional[f
     finally:
         if timer is not None:
             nodes[0].destroy_timer(timer)
+        if wake is not None:
+            wake.remove_done_callback(woken)
     return done()
 
 
