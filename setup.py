@@ -10,37 +10,16 @@ package_name = 'lie_regulator_ros'
 
 def native_extensions():
     """
-    Return the optional compiled hot paths; each has a pure-Python fallback.
+    Return the optional compiled extension; it has a pure-Python fallback.
 
-    * control/_so3_native.c: the SO(3) regulator step (needs numpy's headers at build time);
-    * sim/_scalar_so3_native.c: the SO(3) plant and reference steps (CPython API only);
-    * bag/_mcap_native.c: the bag writer's MCAP record queue and publisher tap (CPython API).
-
-    optional=True: without a working compiler the package installs without them.
+    bag/_mcap_native.c: the bag writer's MCAP record queue and publisher tap (CPython API).
+    The numeric kernels are compiled by numba at run time (lie/jit.py), not here.
+    optional=True: without a working compiler the package installs without it.
     """
-    # No FMA contraction: the C code mirrors the Python reference's rounding step by step.
     args = [] if sys.platform == 'win32' else ['-ffp-contract=off']
-    extensions = [Extension(package_name + '.sim._scalar_so3_native',
-                            sources=[package_name + '/sim/_scalar_so3_native.c'],
-                            extra_compile_args=args, optional=True),
-                  Extension(package_name + '.bag._mcap_native',
-                            sources=[package_name + '/bag/_mcap_native.c'],
-                            extra_compile_args=args, optional=True)]
-    try:
-        import numpy
-    except ImportError:
-        print('lie_regulator_ros: numpy not importable at build time, '
-              'building without the native SO(3) regulator kernel', file=sys.stderr)
-        return extensions
-    extensions.append(Extension(
-        package_name + '.control._so3_native',
-        sources=[package_name + '/control/_so3_native.c'],
-        include_dirs=[numpy.get_include()],
-        define_macros=[('NPY_NO_DEPRECATED_API', 'NPY_1_7_API_VERSION')],
-        extra_compile_args=args,
-        optional=True,
-    ))
-    return extensions
+    return [Extension(package_name + '.bag._mcap_native',
+                      sources=[package_name + '/bag/_mcap_native.c'],
+                      extra_compile_args=args, optional=True)]
 
 
 # The single list of executables; test/test_colcon_layout.py reads it from this file.

@@ -183,7 +183,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     info['files'] = [p.name for p in files] + ['summary.json']
     write_json(out / 'summary.json', info)
     print(f'{scenario.name}: {mode}, {duration:g} s at dt = {traj.dt:g} s, '
-          f'wall time {traj.wall_time_s:.1f} s')
+          f'wall time {traj.wall_time_s:.2f} s (+ {traj.compile_time_s:.2f} s compiling or '
+          f'loading kernels)')
     print(format_checkpoints(info['checkpoints'],
                              extra={'max last 50 s': info['max_last_50s']},
                              attitude_header=('tr(I-R_e)' if scenario.group.name == 'SO3'

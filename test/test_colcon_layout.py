@@ -158,10 +158,6 @@ def test_entry_points_match_setup_py(colcon_install):
 
 
 @pytest.mark.parametrize('subpackage, module, probe', [
-    ('control', '_so3_native', 'from lie_regulator_ros.control import so3_kernel as k; '
-     'print(k.BACKEND, k.native_module.__file__)'),
-    ('sim', '_scalar_so3_native', 'from lie_regulator_ros.sim import scalar_so3 as k; '
-     "print('native' if k.NATIVE else 'python', k.NATIVE.__file__ if k.NATIVE else '-')"),
     ('bag', '_mcap_native', 'from lie_regulator_ros.bag import writer as k; '
      "m = k._mcap_native; print('native' if m else 'python', m.__file__ if m else '-')"),
 ])

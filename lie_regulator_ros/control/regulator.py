@@ -13,18 +13,20 @@ measured body velocity (angular rate) and returns the command held until t_{k+1}
    delta_{k+1} = Phi delta_k + Psi C^T Q vrp(beta_k), Phi = expm(S dt), Psi = int expm(S t).
 """
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
+import functools
 import math
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
 from .. import lie
+from ..lie import jit
 from ..lie.base import MatrixLieGroup
+from . import kernels
 from . import so3 as so3_laws
 from .exosystem import constant_velocity_model, Exosystem
 from .measurements import MeasurementModel
-from .so3_kernel import SO3Kernel
 from .theorem1 import Gains, theorem1_law
 
 MODES = ('backstepping', 'kinematic', 'general')
@@ -106,40 +108,183 @@ class RegulatorConfig:
         return 3 if self.mode != 'general' else self.group.tangent_dim
 
 
-@dataclass(frozen=True)
 class RegulatorState:
     """
-    Internal state of the sampled regulator.
+    Internal state of the sampled regulator (immutable).
 
     delta: (m,) internal model state; attitude: (n, n) the regulator's estimate of X at the
     last step; last_rate: (k,) measured velocity at the last step (None before the first);
     last_command: (k,) the law's output at the last step (before prediction and saturation;
-    None before the first and after a hold);
-    steps: number of steps taken.
+    None before the first and after a hold); steps: number of steps taken.
+
+    The values live in one float64 buffer, laid out as the compiled SO(3) step reads and
+    writes it (:mod:`.kernels`): delta, attitude (row-major), last rate, last command,
+    steps, has-last-rate, has-last-command.  A step of the compiled kernel therefore
+    returns its next state without copying; the fields are read-only views.
     """
 
-    delta: np.ndarray
-    attitude: np.ndarray
-    last_rate: Optional[np.ndarray] = None
-    steps: int = 0
-    last_command: Optional[np.ndarray] = None
+    __slots__ = ('_buf', '_layout')
+
+    def __init__(self, delta: np.ndarray, attitude: np.ndarray,
+                 last_rate: Optional[np.ndarray] = None, steps: int = 0,
+                 last_command: Optional[np.ndarray] = None, *,
+                 velocity_dim: Optional[int] = None) -> None:
+        """Pack the fields (velocity_dim k: from the rates, else 3 for 3 x 3 attitudes)."""
+        d = np.asarray(delta, dtype=float).ravel()
+        X = np.asarray(attitude, dtype=float)
+        if X.ndim != 2 or X.shape[0] != X.shape[1]:
+            raise ValueError(f'attitude: expected a square (n, n) matrix, got shape {X.shape}')
+        n = X.shape[0]
+        k = velocity_dim
+        for v in (last_rate, last_command):
+            if v is not None and k is None:
+                k = np.asarray(v).size
+        if k is None:
+            k = 3 if n == 3 else n * n
+        m = d.size
+        buf = np.zeros(m + n * n + 2 * k + 3)
+        buf[:m] = d
+        buf[m:m + n * n] = X.ravel()
+        o = m + n * n
+        for v, i, flag in ((last_rate, o, o + 2 * k + 1), (last_command, o + k, o + 2 * k + 2)):
+            if v is not None:
+                a = np.asarray(v, dtype=float).ravel()
+                if a.size != k:
+                    raise ValueError(f'velocity: expected {k} components, got {a.size}')
+                buf[i:i + k] = a
+                buf[flag] = 1.0
+        buf[o + 2 * k] = float(steps)
+        self._buf = buf
+        self._layout = (m, n, k)
+
+    def _view(self, start: int, stop: int) -> np.ndarray:
+        v = self._buf[start:stop]
+        v.flags.writeable = False
+        return v
+
+    @property
+    def delta(self) -> np.ndarray:
+        """Internal model state delta, (m,)."""
+        return self._view(0, self._layout[0])
+
+    @property
+    def attitude(self) -> np.ndarray:
+        """The regulator's attitude estimate X, (n, n)."""
+        m, n, _ = self._layout
+        return self._view(m, m + n * n).reshape(n, n)
+
+    @property
+    def last_rate(self) -> Optional[np.ndarray]:
+        """Measured velocity at the last step, (k,), or None."""
+        m, n, k = self._layout
+        o = m + n * n
+        return self._view(o, o + k) if self._buf[o + 2 * k + 1] != 0.0 else None
+
+    @property
+    def last_command(self) -> Optional[np.ndarray]:
+        """The law's output at the last step, (k,), or None."""
+        m, n, k = self._layout
+        o = m + n * n
+        return self._view(o + k, o + 2 * k) if self._buf[o + 2 * k + 2] != 0.0 else None
+
+    @property
+    def steps(self) -> int:
+        """Number of steps taken."""
+        m, n, k = self._layout
+        return int(self._buf[m + n * n + 2 * k])
+
+    def replace(self, **changes) -> 'RegulatorState':
+        """Return a copy with the given fields replaced (as dataclasses.replace)."""
+        fields = {name: getattr(self, name) for name in self._FIELDS}
+        unknown = set(changes) - set(fields)
+        if unknown:
+            raise TypeError(f'RegulatorState has no field(s) {sorted(unknown)}')
+        fields.update(changes)
+        return RegulatorState(**fields, velocity_dim=self._layout[2])
+
+    __replace__ = replace
+    _FIELDS = ('delta', 'attitude', 'last_rate', 'steps', 'last_command')
+
+    def __reduce__(self) -> tuple:
+        """Pickle and copy by the fields."""
+        return (_state_from_fields, (*(getattr(self, f) for f in self._FIELDS),
+                                     self._layout[2]))
+
+    def __repr__(self) -> str:
+        """RegulatorState(delta=..., attitude=..., ...)."""
+        inner = ', '.join(f'{f}={getattr(self, f)!r}' for f in self._FIELDS)
+        return f'RegulatorState({inner})'
 
 
-@dataclass(frozen=True)
+def _state_from_fields(delta, attitude, last_rate, steps, last_command, k) -> RegulatorState:
+    return RegulatorState(delta, attitude, last_rate, steps, last_command, velocity_dim=k)
+
+
 class StepInfo:
     """
-    Monitoring values of one step.
+    Monitoring values of one step (immutable).
 
     cost (1/2) sum w|e|^2, rate error Omega~ and virtual command Omega^c (backstepping
     only, else None), whether the command was saturated and whether the step was a hold
-    (safe command, internal model not innovated).
+    (safe command, internal model not innovated).  After a compiled step the values are
+    read from the step's output buffer (:mod:`.kernels`, info block).
     """
 
-    cost: float
-    rate_error: Optional[np.ndarray]
-    omega_c: Optional[np.ndarray]
-    saturated: bool = False
-    held: bool = False
+    __slots__ = ('_buf', '_off', '_fields')
+
+    def __init__(self, cost: float, rate_error: Optional[np.ndarray],
+                 omega_c: Optional[np.ndarray], saturated: bool = False,
+                 held: bool = False) -> None:
+        """Store the values."""
+        self._buf = None
+        self._fields = (float(cost), rate_error, omega_c, bool(saturated), bool(held))
+
+    def _get(self, i: int):
+        if self._buf is None:
+            return self._fields[i]
+        b, o = self._buf, self._off
+        if i == 0:
+            return float(b[o + kernels.COST])
+        if i in (1, 2):
+            if self._fields is None:          # not backstepping
+                return None
+            s = o + (kernels.RATE_ERR if i == 1 else kernels.OMEGA_C)
+            v = b[s:s + 3]
+            v.flags.writeable = False
+            return v
+        return bool(b[o + (kernels.SATURATED if i == 3 else kernels.HELD)] != 0.0)
+
+    cost = property(lambda self: self._get(0), doc='(1/2) sum_i w_i |e_i|^2 (NaN on a hold).')
+    rate_error = property(lambda self: self._get(1), doc='Omega~ (backstepping), or None.')
+    omega_c = property(lambda self: self._get(2), doc='Omega^c (backstepping), or None.')
+    saturated = property(lambda self: self._get(3), doc='The command was saturated.')
+    held = property(lambda self: self._get(4), doc='The step was a safe hold.')
+
+    def __reduce__(self) -> tuple:
+        """Pickle by the values."""
+        return StepInfo, tuple(self._get(i) for i in range(5))
+
+    def __repr__(self) -> str:
+        """StepInfo(cost=..., ...)."""
+        names = ('cost', 'rate_error', 'omega_c', 'saturated', 'held')
+        return 'StepInfo(' + ', '.join(f'{n}={self._get(i)!r}' for i, n in enumerate(names)) + ')'
+
+
+_new = object.__new__
+
+
+def _compiled_result(out: np.ndarray, layout: tuple, backstepping: Optional[bool]
+                     ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
+    """Wrap a compiled step's output buffer as (command, next state, info) without copies."""
+    state = _new(RegulatorState)
+    state._buf = out
+    state._layout = layout
+    info = _new(StepInfo)
+    n = layout[0] + 18
+    info._buf = out
+    info._off = n
+    info._fields = backstepping
+    return out[n:n + 3], state, info
 
 
 def feedforward_law(cfg: RegulatorConfig, X: np.ndarray, rate: np.ndarray, y: np.ndarray,
@@ -177,52 +322,120 @@ def _coning_increment(v0: np.ndarray, v1: np.ndarray, dt: float) -> np.ndarray:
     return 0.5 * dt * (v0 + v1) + (dt * dt / 12.0) * np.cross(v0, v1)
 
 
+def pack_params(cfg: RegulatorConfig) -> np.ndarray:
+    """Return the constants of an SO(3) configuration as the kernels' params array."""
+    p = np.zeros(kernels.P_SIZE)
+    p[kernels.BACKSTEPPING] = cfg.mode == 'backstepping'
+    p[kernels.C_SIGMA:kernels.C_BETA + 1] = so3_laws.LAW_COEFFICIENTS[cfg.law]
+    p[kernels.K_P], p[kernels.K_I], p[kernels.K_D] = cfg.gains.k_p, cfg.gains.k_i, cfg.gains.k_d
+    p[kernels.CONING] = cfg.attitude_propagation == 'coning'
+    p[kernels.LINEAR_PREDICTION] = cfg.command_prediction == 'linear'
+    p[kernels.ANTI_WINDUP] = cfg.anti_windup
+    if cfg.command_limit is not None:
+        p[kernels.HAS_LIMIT] = 1.0
+        p[kernels.LIMIT:kernels.LIMIT + 3] = cfg.command_limit
+    p[kernels.INERTIA:kernels.INERTIA + 9] = cfg.inertia.ravel()
+    C = cfg.internal_model.C
+    p[kernels.CC:kernels.CC + 9] = (2.0 * C @ C.T).ravel()
+    return p
+
+
+def pack_refs(meas: MeasurementModel) -> np.ndarray:
+    """Return the (nu, 4) rows (w_i, y_i^r) the kernels read."""
+    return np.ascontiguousarray(np.column_stack([meas.weights, meas.y_ref]), dtype=float)
+
+
+def model_matrices(exo: Exosystem, dt: Optional[float]) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return (stacked, G) of :mod:`.kernels`: stacked @ delta = [C delta; C S delta; A delta].
+
+    dt a control period: A = Phi = expm(S dt), G = 2 Psi C^T (A delta + G beta is the exact
+    ZOH update); dt None (continuous time): A = S, G = 2 C^T (A delta + G beta = delta').
+    """
+    if dt is None:
+        A, G = exo.S, 2.0 * exo.C.T
+    else:
+        A, G = exo.transition(dt), 2.0 * exo.zoh_input_matrix(dt) @ exo.C.T
+    return (np.ascontiguousarray(np.vstack([exo.C, exo.C @ exo.S, A]), dtype=float),
+            np.ascontiguousarray(G, dtype=float))
+
+
+_EMPTY = np.zeros(0)
+_F8 = np.dtype(np.float64)
+_SHAPE3 = (3,)
+
+
 @dataclass(frozen=True, eq=False)
 class SampledRegulator:
     """
     The regulator as a pure step function over RegulatorState (see module docstring).
 
-    fast=True evaluates the SO(3) modes with :class:`.so3_kernel.SO3Kernel` (float
-    arithmetic); fast=False with the batched numpy laws of :mod:`.so3` (the reference).
-    native=True (with fast=True) runs the compiled step of ``_so3_native`` when it is
-    available (:data:`.so3_kernel.BACKEND`), with the Python kernel as its fallback;
-    native=False always uses the Python kernel.  :attr:`backend` tells which one runs.
+    fast=True (the default) runs the SO(3) modes on the compiled scalar kernel of
+    :mod:`.kernels` (numba; plain Python with ``NUMBA_DISABLE_JIT=1``); fast=False, and
+    the 'general' mode, on the batched numpy transcription (:mod:`.so3`,
+    :mod:`.theorem1`), the reference.  :attr:`backend` tells which one runs.
     """
 
     config: RegulatorConfig
     fast: bool = True
-    native: bool = True
 
     def __post_init__(self) -> None:
-        """Build the fast SO(3) kernel for the SO(3) modes (same results, ~10x cheaper)."""
+        """Pack the SO(3) constants for the compiled kernel."""
         cfg = self.config
-        kernel = None
-        if self.fast and cfg.mode in ('backstepping', 'kinematic'):
-            kernel = SO3Kernel(cfg.mode, cfg.law, cfg.gains.k_p, cfg.gains.k_i, cfg.gains.k_d,
-                               cfg.internal_model, cfg.measurements.y_ref,
-                               cfg.measurements.weights, cfg.inertia,
-                               coning=cfg.attitude_propagation == 'coning')
-        object.__setattr__(self, '_kernel', kernel)
-        # Hot-path constants of _output (the config is frozen).
+        fast = self.fast and cfg.mode in ('backstepping', 'kinematic')
+        object.__setattr__(self, '_fast', fast)
+        object.__setattr__(self, '_params', pack_params(cfg) if fast else None)
+        object.__setattr__(self, '_refs', pack_refs(cfg.measurements) if fast else None)
+        m = cfg.internal_model.state_dim
+        object.__setattr__(self, '_layout', (m, 3, 3))
+        object.__setattr__(self, '_out_len', kernels.state_size(m) + kernels.INFO_SIZE)
+        object.__setattr__(self, '_y_shape', (cfg.measurements.count, 3))
+        object.__setattr__(self, '_per_dt', {})
+        object.__setattr__(self, '_backstepping', True if cfg.mode == 'backstepping' else None)
+        object.__setattr__(self, '_info_off', kernels.state_size(m))
+        object.__setattr__(self, '_cmd_end', kernels.state_size(m) + 3)
+        if fast:
+            object.__setattr__(self, '_fast_step', self._make_fast_step())
+            object.__setattr__(self, 'step', self._fast_step)
+        # Hot-path constants of the numpy path's _output (the config is frozen).
         object.__setattr__(self, '_linear_prediction', cfg.command_prediction == 'linear')
         object.__setattr__(self, '_limit', None if cfg.command_limit is None
                            else cfg.command_limit.tolist())
-        native_step = None
-        if kernel is not None and self.native:
-            native_step = kernel.native_step(self._linear_prediction, self._limit,
-                                             cfg.anti_windup, RegulatorState, StepInfo)
-        object.__setattr__(self, '_native_step', native_step)
 
     def __reduce__(self) -> tuple:
-        """Pickle and copy by the constructor arguments (the compiled kernel is rebuilt)."""
-        return type(self), (self.config, self.fast, self.native)
+        """Pickle and copy by the constructor arguments."""
+        return type(self), (self.config, self.fast)
 
     @property
     def backend(self) -> str:
-        """Which code takes a step: 'native' (compiled), 'python' (kernel) or 'numpy'."""
-        if self._native_step is not None:
-            return 'native'
-        return 'numpy' if self._kernel is None else 'python'
+        """Which code takes a step: 'numba' (compiled), 'python' (JIT disabled) or 'numpy'."""
+        if not self._fast:
+            return 'numpy'
+        return 'numba' if jit.ENABLED else 'python'
+
+    def warm_up(self, dt: float) -> float:
+        """Compile or load the step kernels (one step and one hold); return the time in s."""
+        def run() -> None:
+            if not self._fast:
+                return
+            state = self.initial_state()
+            y = np.array(self.config.measurements.y_ref)
+            rate = np.zeros(3)
+            _, nxt, _ = self.step(state, y, rate, float(dt))
+            self.step(nxt, y, rate, float(dt), attitude=np.eye(3))
+            self.hold(nxt, rate, float(dt))
+            self.step_feedforward(nxt, y, rate, float(dt), np.zeros(3), np.zeros(3))
+        return jit.timed(run)
+
+    def kernel_constants(self, dt: float) -> np.ndarray:
+        """Return the compiled step's constants for a period dt (cached, bounded)."""
+        consts = self._per_dt.get(dt)
+        if consts is None:
+            if len(self._per_dt) > 64:      # real-time callers jitter dt: stay bounded
+                self._per_dt.clear()
+            consts = self._per_dt[dt] = kernels.pack(
+                self._params, self._refs, *model_matrices(self.config.internal_model, dt))
+        return consts
 
     def initial_state(self, attitude: Optional[np.ndarray] = None,
                       delta: Optional[np.ndarray] = None) -> RegulatorState:
@@ -233,7 +446,10 @@ class SampledRegulator:
         d0 = np.zeros(m) if delta is None else np.array(delta, dtype=float)
         if d0.shape != (m,):
             raise ValueError(f'delta: expected shape ({m},), got {d0.shape}')
-        return RegulatorState(delta=d0, attitude=X0)
+        if X0.shape != (n, n):
+            raise ValueError(f'attitude: expected shape ({n}, {n}), got {X0.shape}')
+        return RegulatorState(delta=d0, attitude=X0,
+                              velocity_dim=self.config.group.tangent_dim)
 
     def propagate_attitude(self, state: RegulatorState, rate: np.ndarray,
                            dt: float) -> np.ndarray:
@@ -257,13 +473,67 @@ class SampledRegulator:
         (s) until the next step; attitude: optional externally measured X (n, n) that
         replaces the gyro-propagated estimate.  Returns (command (k,), next state, info).
         """
-        if self._kernel is not None and attitude is None:
-            if self._native_step is not None:
-                # None: a case the compiled step leaves to the Python kernel (hold, odd input).
-                out = self._native_step(state, y, rate, dt)
-                if out is not None:
-                    return out
-            return self._kernel_step(state, y, rate, dt)
+        if self._fast:
+            return self._fast_step(state, y, rate, dt, attitude)
+        return self._numpy_step(state, y, rate, dt, attitude)
+
+    def _make_fast_step(self) -> Callable:
+        """
+        Build the compiled path of :meth:`step` as a closure (the node's hot path).
+
+        Everything it needs is bound as a local of the closure, so one call costs the
+        compiled kernel plus a few Python operations; __post_init__ binds it as the
+        instance's ``step`` (bench/bench_regulator_step.py measures it).
+        """
+        layout, per_dt, consts_for = self._layout, self._per_dt, self.kernel_constants
+        out_len, info_off, cmd_end = self._out_len, self._info_off, self._cmd_end
+        backstepping, numpy_step, attitude_arg = (self._backstepping, self._numpy_step,
+                                                  self._attitude_arg)
+        node_step, empty, ndarray, asarray = kernels.node_step, np.empty, np.ndarray, np.asarray
+        f8, no_array = _F8, _EMPTY
+        new_state = functools.partial(_new, RegulatorState)
+        new_info = functools.partial(_new, StepInfo)
+
+        def fast_step(state: RegulatorState, y: np.ndarray, rate: np.ndarray, dt: float,
+                      attitude: Optional[np.ndarray] = None
+                      ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
+            if state._layout is not layout and state._layout != layout:
+                return numpy_step(state, y, rate, dt, attitude)
+            if type(y) is not ndarray or y.dtype is not f8:
+                y = asarray(y, dtype=float)
+            if type(rate) is not ndarray or rate.dtype is not f8:
+                rate = asarray(rate, dtype=float)
+            if type(dt) is not float:
+                dt = float(dt)
+            consts = per_dt.get(dt)
+            if consts is None:
+                consts = consts_for(dt)
+            out = empty(out_len)
+            if node_step(consts, state._buf, y, rate, dt,
+                         no_array if attitude is None else attitude_arg(attitude),
+                         no_array, out) < 0:
+                return numpy_step(state, y, rate, dt, attitude)
+            new = new_state()
+            new._buf = out
+            new._layout = layout
+            info = new_info()
+            info._buf = out
+            info._off = info_off
+            info._fields = backstepping
+            return out[info_off:cmd_end], new, info
+
+        return fast_step
+
+    @staticmethod
+    def _attitude_arg(attitude) -> np.ndarray:
+        a = np.asarray(attitude, dtype=float)
+        # a wrong shape makes the compiled step refuse (then the numpy path raises)
+        return np.ascontiguousarray(a).ravel() if a.shape == (3, 3) else a.ravel()[:1]
+
+    def _numpy_step(self, state: RegulatorState, y: np.ndarray, rate: np.ndarray, dt: float,
+                    attitude: Optional[np.ndarray]
+                    ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
+        """:meth:`step` on the batched numpy laws (the reference)."""
         cfg = self.config
         X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude
         exo = cfg.internal_model
@@ -293,9 +563,9 @@ class SampledRegulator:
             delta_next = exo.transition(dt) @ state.delta + exo.zoh_input_matrix(dt) @ b
         e = cfg.measurements.y_ref - y
         cost = 0.5 * float(np.einsum('i,ia,ia->', cfg.measurements.weights, e, e))
-        next_state = replace(state, delta=delta_next, attitude=X,
-                             last_rate=np.array(rate, dtype=float), steps=state.steps + 1,
-                             last_command=raw)
+        next_state = state.replace(delta=delta_next, attitude=X,
+                                   last_rate=np.array(rate, dtype=float),
+                                   steps=state.steps + 1, last_command=raw)
         return command, next_state, StepInfo(cost, rate_error, omega_c, saturated=saturated)
 
     def _output(self, raw: list, last: Optional[np.ndarray]) -> tuple[list, bool]:
@@ -310,33 +580,6 @@ class SampledRegulator:
         saturated = any(abs(c) > m for c, m in zip(out, lim))
         return [min(max(c, -m), m) for c, m in zip(out, lim)], saturated
 
-    def _kernel_step(self, state: RegulatorState, y: np.ndarray, rate: np.ndarray,
-                     dt: float) -> tuple[np.ndarray, RegulatorState, StepInfo]:
-        """Run :meth:`step` on the SO(3) kernel (identical results, fewer numpy calls)."""
-        k = self._kernel
-        cfg = self.config
-        rate_l = rate.tolist() if isinstance(rate, np.ndarray) else [float(v) for v in rate]
-        last = None if state.last_rate is None else state.last_rate.tolist()
-        R = k.propagate(state.attitude.ravel().tolist(), last, rate_l, dt)
-        command, beta, omega_c, rate_error, cost, prod, G = k.law(
-            R, np.asarray(y, dtype=float).tolist(), rate_l, state.delta, dt)
-        # NaN and Inf propagate into the sum (an overflowing sum also counts as bad).
-        if not math.isfinite(sum(command) + sum(beta)):
-            return self.hold(state, rate, dt)
-        out, saturated = self._output(command, state.last_command)
-        if saturated and cfg.anti_windup:
-            delta_next = prod[6:]
-        else:
-            delta_next = prod[6:] + G @ np.array(beta)
-        # One allocation for the five (3,) outputs; read-only since rows share a buffer.
-        arrays = np.array([out, command, rate_l, omega_c, rate_error or omega_c])
-        arrays.setflags(write=False)
-        next_state = RegulatorState(delta_next, np.array(R).reshape(3, 3),
-                                    arrays[2], state.steps + 1, arrays[1])
-        return (arrays[0], next_state,
-                StepInfo(cost, None if rate_error is None else arrays[4],
-                         None if rate_error is None else arrays[3], saturated=saturated))
-
     def hold(self, state: RegulatorState, rate: Optional[np.ndarray], dt: float
              ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
         """
@@ -346,12 +589,18 @@ class SampledRegulator:
         so the model neither learns from bad data nor drifts out of phase).  The attitude
         estimate is propagated with `rate` if it is valid (finite), else with the last rate.
         """
+        if self._fast and state._layout == self._layout:
+            r = np.full(3, np.nan) if rate is None else np.asarray(rate, dtype=float)
+            if r.shape == (3,):
+                out = np.empty(self._out_len)
+                kernels.node_hold(self.kernel_constants(float(dt)), state._buf, r, float(dt), out)
+                return _compiled_result(out, self._layout, None)
         exo = self.config.internal_model
         valid_rate = rate is not None and bool(np.all(np.isfinite(rate)))
         use = np.array(rate, dtype=float) if valid_rate else state.last_rate
         X = state.attitude if use is None else self.propagate_attitude(state, use, dt)
-        next_state = replace(state, delta=exo.transition(dt) @ state.delta, attitude=X,
-                             last_rate=use, steps=state.steps + 1, last_command=None)
+        next_state = state.replace(delta=exo.transition(dt) @ state.delta, attitude=X,
+                                   last_rate=use, steps=state.steps + 1, last_command=None)
         zero = np.zeros(self.config.command_dim)
         return zero, next_state, StepInfo(float('nan'), None, None, held=True)
 
@@ -365,6 +614,18 @@ class SampledRegulator:
         Same as :meth:`step` except that the inertial reference velocity and its derivative
         are given and the internal model state delta is held (not used, not integrated).
         """
+        feed = np.concatenate([np.asarray(velocity, dtype=float).ravel(),
+                               np.asarray(acceleration, dtype=float).ravel()])
+        y_a, rate_a = np.asarray(y, dtype=float), np.asarray(rate, dtype=float)
+        att = _EMPTY if attitude is None else self._attitude_arg(attitude)
+        if (self._fast and state._layout == self._layout and feed.shape == (6,)
+                and y_a.shape == self._y_shape and rate_a.shape == _SHAPE3
+                and att is not None):
+            out = np.empty(self._out_len)
+            consts = self.kernel_constants(float(dt))
+            if kernels.node_step(consts, state._buf, y_a, rate_a, float(dt), att, feed,
+                                 out) >= 0:
+                return _compiled_result(out, self._layout, self._backstepping)
         cfg = self.config
         X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude
         raw, rate_error, omega_c = feedforward_law(cfg, X, rate, y, velocity, acceleration)
@@ -375,8 +636,8 @@ class SampledRegulator:
         command = np.array(out)
         e = cfg.measurements.y_ref - y
         cost = 0.5 * float(np.einsum('i,ia,ia->', cfg.measurements.weights, e, e))
-        next_state = replace(state, attitude=X, last_rate=np.array(rate, dtype=float),
-                             steps=state.steps + 1, last_command=raw)
+        next_state = state.replace(attitude=X, last_rate=np.array(rate, dtype=float),
+                                   steps=state.steps + 1, last_command=raw)
         return command, next_state, StepInfo(cost, rate_error, omega_c, saturated=saturated)
 
 

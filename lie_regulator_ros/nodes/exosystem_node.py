@@ -52,6 +52,9 @@ class ExosystemNode(LoopNode):
         y_ring = config.build_directions(values)
         self.generator = ReferenceGenerator(exo, lie.get_group(values['group']), y_ring)
         self.state: ReferenceState = self.generator.initial_state(X_d0)
+        # Compile (or load from the disk cache) the reference kernel before the first period.
+        warm = self.generator.warm_up(X_d0, values['control_period'])
+        self.get_logger().info(f'exosystem: step kernel ready in {warm:.3f} s')
         self.k = 0
         self._filled = False               # self._payloads hold step k's outputs
         self._payloads: list[bytes] = []

@@ -88,6 +88,9 @@ class PlantNode(LoopNode):
         cfg = config.build_plant(values, 'backstepping')
         self.group = lie.get_group(values['group'])
         self.plant = SampledPlant(cfg, self.group)
+        # Compile (or load from the disk cache) the plant kernels before the first period.
+        warm = self.plant.warm_up(values['control_period'])
+        self.get_logger().info(f'plant: step kernels ready in {warm:.3f} s')
         self.model = cfg.model
         self.state: PlantState = self.plant.initial_state()
         self.rng = np.random.default_rng(cfg.noise_seed)

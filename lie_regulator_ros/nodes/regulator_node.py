@@ -128,6 +128,10 @@ class RegulatorNode(LoopNode):
         self.mode = mode
         self.feedforward = values['feedforward']
         self.regulator = SampledRegulator(cfg)
+        # Compile (or load from the disk cache) the step kernels before the first period.
+        warm = self.regulator.warm_up(values['control_period'])
+        self.get_logger().info(f'regulator: step kernels ready in {warm:.3f} s '
+                               f'({self.regulator.backend})')
         self.nu = cfg.measurements.y_ring.shape[0]
         self.assumption1 = check_assumption1(cfg.group, cfg.measurements)
         self.assumption3 = check_assumption3(cfg.measurements, cfg.gains.k_p)

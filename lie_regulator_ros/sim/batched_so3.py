@@ -1,7 +1,7 @@
 """
 Batched continuous closed loop on SO(3) in structure-of-arrays form (the Monte-Carlo path).
 
-The same RKMK4 scheme as :func:`.integrators.so3_rkmk4_step` and :mod:`.scalar_loop` (RK4
+The same RKMK4 scheme as :func:`.integrators.so3_rkmk4_step` and :mod:`.kernels` (RK4
 tableau in the algebra, dexp^-1 truncated after the double commutator, update R exp(theta))
 and the same laws (Proposition 2, Proposition 3 with its law coefficients), on N
 trajectories at once.  What makes it fast (about 1 us per trajectory-step):
@@ -11,7 +11,7 @@ trajectories at once.  What makes it fast (about 1 us per trajectory-step):
   same R_d), and enters the batch only through per-stage coefficient matrices;
 * structure of arrays: every scalar component is a contiguous (N,) row, R (3, 3, N),
   Omega (3, N), delta (m, N); the law is written component-wise (as the float kernel
-  :class:`~lie_regulator_ros.control.so3_kernel.SO3Kernel` does) with in-place ufuncs into
+  :func:`lie_regulator_ros.control.kernels.law` does) with in-place ufuncs into
   preallocated buffers: no einsum, no (N, 3, 3) temporaries;
 * everything linear in R at a given R_d -- sigma = sum_i w_i y°r_i x R^T R_d y°_i, the
   nine entries of M, and tr(R^T R_d X_r^-1) -- is one (13, 9) @ (9, N) BLAS product;
@@ -32,9 +32,9 @@ import numpy as np
 
 from ..config import Scenario
 from ..control.so3 import LAW_COEFFICIENTS
-from .scalar_so3 import dexpinv as _dexpinv
-from .scalar_so3 import mul as _mul
-from .scalar_so3 import rexp as _rexp
+from ..lie.kernels import dexpinv as _dexpinv
+from ..lie.kernels import mul as _mul
+from ..lie.kernels import exp as _rexp
 
 #: Largest number of trajectories integrated in one set of buffers.
 MAX_BLOCK = 16384
@@ -456,7 +456,7 @@ def _reference_step(Rd: tuple, t: float, h: float,
     """
     Return the stage attitudes (R_d2, R_d3, R_d4) and R_d(t + h), 9 floats each.
 
-    Exactly the R_d part of :func:`.scalar_loop.rkmk4_scalar_step` (same float operations,
+    Exactly the R_d part of :func:`.kernels.rkmk4_step` (same float operations,
     so the same R_d bit for bit); velocity(t) is the inertial reference velocity (3 floats).
     """
     def xi_d(tt: float, R: tuple) -> tuple:

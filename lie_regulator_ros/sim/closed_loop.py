@@ -21,20 +21,23 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..config import Scenario
-from ..control import so3 as so3_laws
-from ..control.measurements import so3_body_measurements
-from ..control.regulator import SampledRegulator
+from ..control.regulator import model_matrices, pack_params, pack_refs, SampledRegulator
 from ..control.theorem1 import theorem1_law
-from .components import ReferenceGenerator, SampledPlant
+from ..lie import jit
 from . import batched_so3
+from . import kernels
+from .components import ReferenceGenerator, SampledPlant
 from .integrators import rkmk4_step
-from .scalar_loop import run_scalar
 
 MODES = ('continuous', 'sampled')
-#: Continuous SO(3) batches up to this size run the float path once per trajectory: below
-#: ~6 trajectories its ~90 us per trajectory-step beats the batched path's fixed ~0.5 ms
-#: of numpy calls per step (bench/bench_monte_carlo.py).
+#: Continuous SO(3) batches up to this size run the compiled kernel (sim.kernels); larger
+#: ones without full state (Monte-Carlo) the structure-of-arrays numpy path
+#: (sim.batched_so3), which shares the reference between trajectories and was still ~12 %
+#: faster at N = 10 000 (1.43 against 1.26 M trajectory-steps/s, bench_monte_carlo).
 SCALAR_MAX_BATCH = 4
+#: Steps per compiled call of a whole-trajectory kernel: progress is reported, and the
+#: per-chunk tables (reference velocity, noise) stay bounded, between chunks.
+CHUNK_STEPS = 4096
 
 
 @dataclass
@@ -55,6 +58,7 @@ class Trajectory:
     wall_time_s: float = 0.0
     steps: int = 0
     extra: dict = field(default_factory=dict)
+    compile_time_s: float = 0.0
 
 
 class _ExactExosystemState:
@@ -68,6 +72,12 @@ class _ExactExosystemState:
 
     def __call__(self, t: float) -> np.ndarray:
         return (self._V @ (np.exp(self._lam * t) * self._c)).real
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """w at each time of t (...,) -> (..., m)."""
+        t = np.asarray(t, dtype=float)
+        e = np.exp(np.multiply.outer(t, self._lam)) * self._c
+        return (e @ self._V.T).real
 
 
 def attitude_error(scenario: Scenario, X: np.ndarray, X_d: np.ndarray) -> np.ndarray:
@@ -129,12 +139,27 @@ def _steps(duration: float, dt: float) -> int:
     return n
 
 
+def _record_rows(n: int, every: int) -> int:
+    """Recorded samples of an n-step run: k % every == 0, plus k = n."""
+    return n // every + 1 + (1 if n % every else 0)
+
+
+def _chunks(n: int, progress: Optional[Callable[[float], None]]):
+    """Yield (k0, k1) chunks of at most CHUNK_STEPS steps covering 0 .. n; report k0 / n."""
+    for k0 in range(0, n, CHUNK_STEPS):
+        if progress is not None:
+            progress(k0 / n)
+        yield k0, min(n, k0 + CHUNK_STEPS)
+
+
 def _simulate_sampled(scenario: Scenario, duration: float, dt: float, record_every: int,
                       progress: Optional[Callable[[float], None]]) -> Trajectory:
     n = _steps(duration, dt)
     ref = ReferenceGenerator(scenario.exosystem, scenario.group, scenario.y_ring)
     plant = SampledPlant(scenario.plant, scenario.group)
     reg = SampledRegulator(scenario.regulator)
+    if reg.backend != 'numpy' and scenario.group.name == 'SO3':
+        return _sampled_so3(scenario, n, dt, record_every, progress, ref, plant, reg)
     rng = np.random.default_rng(scenario.plant.noise_seed)
     rs = ref.initial_state(scenario.exosystem_initial)
     ps = plant.initial_state()
@@ -165,7 +190,11 @@ def _simulate_sampled(scenario: Scenario, duration: float, dt: float, record_eve
             progress(k / n)
     wall = time.perf_counter() - start
     states = {key: np.asarray(v) for key, v in rec.items() if key != 't'}
-    t = np.asarray(rec['t'])
+    return _sampled_trajectory(scenario, np.asarray(rec['t']), states, dt, wall, n, 0.0)
+
+
+def _sampled_trajectory(scenario: Scenario, t: np.ndarray, states: dict, dt: float,
+                        wall: float, n: int, compile_s: float) -> Trajectory:
     backstepping = scenario.regulator.mode == 'backstepping'
     metrics = {
         'attitude_error': attitude_error(scenario, states['X'], states['X_d']),
@@ -174,7 +203,64 @@ def _simulate_sampled(scenario: Scenario, duration: float, dt: float, record_eve
         'internal_model_error': (_metric_norm(states['w'] - states['delta'])
                                  if _has_internal_model(scenario) else None),
     }
-    return Trajectory(t, states, metrics, 'sampled', dt, wall, n)
+    return Trajectory(t, states, metrics, 'sampled', dt, wall, n, compile_time_s=compile_s)
+
+
+def _sampled_so3(scenario: Scenario, n: int, dt: float, every: int,
+                 progress: Optional[Callable[[float], None]], ref: ReferenceGenerator,
+                 plant: SampledPlant, reg: SampledRegulator) -> Trajectory:
+    """The sampled loop on SO(3): sim.kernels.sampled_run, one compiled call per chunk."""
+    cfg = scenario.plant
+    rigid = cfg.model == 'rigid_body'
+    rng = np.random.default_rng(cfg.noise_seed)
+    consts = reg.kernel_constants(dt)
+    gs = reg.initial_state(attitude=cfg.initial_pose)._buf.copy()
+    ps0 = plant.initial_state()
+    ps = np.concatenate([ps0.X.ravel(), ps0.rate]).astype(float)
+    rd = np.array(scenario.exosystem_initial, dtype=float).ravel()
+    w = scenario.exosystem.w0.astype(float).copy()
+    m, mw = scenario.regulator.internal_model.state_dim, w.size
+    nu = scenario.y_ring.shape[0]
+    rec = np.full((_record_rows(n, every), 37 + m + mw), np.nan)
+    J = plant._J if rigid else np.eye(3).ravel()
+    J_inv = plant._J_inv if rigid else np.eye(3).ravel()
+    ref_stacked = ref.magnus_matrices(dt)
+    empty = np.zeros((0, 0))
+    args = (scenario.y_ring.astype(float), J, J_inv, rigid, cfg.substeps)
+
+    def run(k0: int, k1: int, noise_y: np.ndarray, noise_rate: np.ndarray) -> None:
+        kernels.sampled_run(consts, gs, ps, rd, w, ref_stacked, *args, k0, k1, n, dt,
+                            noise_y, noise_rate, every, rec)
+
+    def noise(count: int) -> tuple[np.ndarray, np.ndarray]:
+        # The draws of SampledPlant.measure, step after step: directions, then the rate.
+        sy, sr = cfg.direction_noise_std > 0.0, cfg.rate_noise_std > 0.0
+        if not (sy or sr):
+            return empty, empty
+        width = 3 * nu * sy + 3 * sr
+        d = rng.standard_normal((count, width))
+        ny = cfg.direction_noise_std * d[:, :3 * nu] if sy else empty
+        nr = cfg.rate_noise_std * d[:, 3 * nu * sy:] if sr else empty
+        return np.ascontiguousarray(ny), np.ascontiguousarray(nr)
+
+    def warm() -> None:
+        # the same argument types on copies: compiles (or loads) before the clock starts
+        kernels.sampled_run(consts, gs.copy(), ps.copy(), rd.copy(), w.copy(), ref_stacked,
+                            *args, 0, 1, n, dt, *noise(0), every, rec.copy())
+
+    compile_s = jit.timed(warm)
+    start = time.perf_counter()
+    for k0, k1 in _chunks(n, progress):
+        run(k0, k1, *noise(k1 - k0 + (1 if k1 == n else 0)))
+    wall = time.perf_counter() - start
+    o = 22 + m + mw
+    T = rec.shape[0]
+    states = {'X': rec[:, 1:10].reshape(T, 3, 3), 'X_d': rec[:, 10:19].reshape(T, 3, 3),
+              'rate': rec[:, 19:22], 'delta': rec[:, 22:22 + m],
+              'w': rec[:, 22 + m:o], 'command': rec[:, o:o + 3],
+              'omega_c': rec[:, o + 3:o + 6], 'X_hat': rec[:, o + 6:o + 15].reshape(T, 3, 3)}
+    states = {k: np.ascontiguousarray(v) for k, v in states.items()}
+    return _sampled_trajectory(scenario, rec[:, 0].copy(), states, dt, wall, n, compile_s)
 
 
 def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
@@ -188,7 +274,6 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
     reg = scenario.regulator
     exo_true, model = scenario.exosystem, reg.internal_model
     w_of_t = _ExactExosystemState(exo_true.S, exo_true.w0)
-    meas = reg.measurements
     m = model.state_dim
     X0 = scenario.plant.initial_pose if initial_poses is None else np.asarray(initial_poses)
     batch = X0.shape[:-2]
@@ -200,87 +285,115 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
     if initial_rates is not None and not rigid:
         raise ValueError('initial_rates: only for a rigid_body plant')
     has_model = _has_internal_model(scenario)
-    w_pad = (1,) * len(batch)
     if rigid:
         rate0 = np.broadcast_to(
             scenario.plant.initial_rate if initial_rates is None
             else np.asarray(initial_rates, dtype=float), batch + (3,))
 
-    def metrics_of(w, X, X_d, zz):
-        # w: (..., m) exosystem state broadcastable against the batch of X, X_d, zz
-        out: dict[str, Optional[np.ndarray]] = {
-            'attitude_error': attitude_error(scenario, X, X_d)}
-        delta = zz[..., 3:] if rigid else zz
-        if rigid:
-            y = so3_body_measurements(X, X_d, meas.y_ring)
-            bs = so3_laws.backstepping_law(X, zz[..., :3], y, delta, reg.inertia, reg.gains,
-                                           model, meas, law=reg.law)
-            out['rate_error'] = _metric_norm(bs.rate_error)
-        else:
-            out['rate_error'] = None
-        out['internal_model_error'] = _metric_norm(w - delta) if has_model else None
-        return out
-
-    start = time.perf_counter()
+    if g.name == 'SO3' and math.prod(batch) > SCALAR_MAX_BATCH and not full_state:
+        # Monte-Carlo: metrics only, the structure-of-arrays path.
+        size = math.prod(batch)
+        start = time.perf_counter()
+        run = batched_so3.run_batch(
+            scenario, n, dt, X0.reshape(size, 3, 3), scenario.exosystem_initial,
+            rate0.reshape(size, 3) if rigid else None, delta0.reshape(size, m), w_of_t,
+            record_every, False, has_model, progress)
+        wall = time.perf_counter() - start
+        T = len(run.t)
+        metrics = {key: None if v is None else v.reshape((T,) + batch)
+                   for key, v in run.metrics.items()}
+        return Trajectory(run.t, {}, metrics, 'continuous', dt, wall, n)
     if g.name == 'SO3':
         size = math.prod(batch)
-        if batch == () or 0 < size <= SCALAR_MAX_BATCH:
-            # One (or a few) trajectories: the float path (same scheme, same result to
-            # round-off), one run per trajectory.
-            def scalar_run(i: int) -> tuple:
-                rec: dict[str, list] = {k: [] for k in ('t', 'X', 'X_d', 'z')}
-
-                def on_record(k, X, X_d, rate, delta):
-                    rec['t'].append(k * dt)
-                    rec['X'].append(X)
-                    rec['X_d'].append(X_d)
-                    rec['z'].append(np.concatenate([rate, delta]))
-
-                sub = (None if progress is None
-                       else (lambda f: progress((i + f) / max(1, size))))
-                run_scalar(scenario, n, dt, X0.reshape(-1, 3, 3)[i],
-                           scenario.exosystem_initial,
-                           rate0.reshape(-1, 3)[i] if rigid else None,
-                           delta0.reshape(-1, m)[i],
-                           lambda t: exo_true.velocity(w_of_t(t)), on_record, record_every,
-                           sub)
-                return tuple(np.asarray(rec[key]) for key in ('t', 'X', 'X_d', 'z'))
-
-            runs = [scalar_run(i) for i in range(max(1, size))]
-            wall = time.perf_counter() - start
-            t = runs[0][0]
-            X, X_d, zs = (np.stack([r[j] for r in runs], axis=1).reshape(
-                (len(t),) + batch + runs[0][j].shape[1:]) for j in (1, 2, 3))
-        else:
-            # A batch: the structure-of-arrays path (shared reference, component rows).
-            run = batched_so3.run_batch(
-                scenario, n, dt, X0.reshape(size, 3, 3), scenario.exosystem_initial,
-                rate0.reshape(size, 3) if rigid else None, delta0.reshape(size, m), w_of_t,
-                record_every, full_state, has_model, progress)
-            wall = time.perf_counter() - start
-            t = run.t
-            T = len(t)
-            if not full_state:
-                metrics = {key: None if v is None else v.reshape((T,) + batch)
-                           for key, v in run.metrics.items()}
-                return Trajectory(t, {}, metrics, 'continuous', dt, wall, n)
-            X = run.X.reshape((T,) + batch + (3, 3))
-            X_d = np.broadcast_to(run.X_d.reshape((T,) + w_pad + (3, 3)),
-                                  X.shape).copy()
-            zs = np.concatenate([run.rate, run.delta], axis=-1).reshape((T,) + batch + (-1,))
-    else:
-        X, X_d, zs, t, wall = _generic_continuous(scenario, n, dt, X0, X_d0, delta0, w_of_t,
-                                                  record_every, progress, start)
+        run = _continuous_so3(scenario, n, dt, X0.reshape(size, 3, 3),
+                              rate0.reshape(size, 3) if rigid else None,
+                              delta0.reshape(size, m), w_of_t, record_every, full_state,
+                              progress)
+        t, Z, met, wall, compile_s = run
+        T = len(t)
+        metrics = {'attitude_error': met[..., 0].reshape((T,) + batch),
+                   'rate_error': met[..., 1].reshape((T,) + batch) if rigid else None,
+                   'internal_model_error': (met[..., 2].reshape((T,) + batch) if has_model
+                                            else None)}
+        if not full_state:
+            return Trajectory(t, {}, metrics, 'continuous', dt, wall, n,
+                              compile_time_s=compile_s)
+        states = {'X': Z[..., 0:9].reshape((T,) + batch + (3, 3)),
+                  'X_d': Z[..., 9:18].reshape((T,) + batch + (3, 3)),
+                  'w': w_of_t.at(t), 'delta': Z[..., 21:].reshape((T,) + batch + (m,))}
+        if rigid:
+            states['rate'] = Z[..., 18:21].reshape((T,) + batch + (3,))
+        states = {k: np.ascontiguousarray(v) for k, v in states.items()}
+        return Trajectory(t, states, metrics, 'continuous', dt, wall, n,
+                          compile_time_s=compile_s)
+    # Other groups (kinematic plants): the generic numpy RKMK4 of the Theorem 1 loop.
+    X, X_d, delta, t, wall = _generic_continuous(scenario, n, dt, X0, X_d0, delta0, w_of_t,
+                                                 record_every, progress,
+                                                 time.perf_counter())
     w = np.stack([w_of_t(ti) for ti in t])
-    w_b = w.reshape(w.shape[:1] + w_pad + w.shape[1:])
-    metrics = metrics_of(w_b, X, X_d, zs)
+    w_b = w.reshape(w.shape[:1] + (1,) * len(batch) + w.shape[1:])
+    metrics = {'attitude_error': attitude_error(scenario, X, X_d), 'rate_error': None,
+               'internal_model_error': _metric_norm(w_b - delta) if has_model else None}
     if not full_state:
         return Trajectory(t, {}, metrics, 'continuous', dt, wall, n)
-    states = {'X': X, 'X_d': X_d, 'w': w}
-    states['delta'] = zs[..., 3:] if rigid else zs
+    return Trajectory(t, {'X': X, 'X_d': X_d, 'w': w, 'delta': delta}, metrics,
+                      'continuous', dt, wall, n)
+
+
+def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
+                    rate0: Optional[np.ndarray], delta0: np.ndarray,
+                    w_of_t: _ExactExosystemState, every: int, full_state: bool,
+                    progress: Optional[Callable[[float], None]]) -> tuple:
+    """
+    Integrate N SO(3) trajectories with sim.kernels.continuous_chunk (parallel, compiled).
+
+    X0 (N, 3, 3), rate0 (N, 3) or None (kinematic plant), delta0 (N, m).  Returns (t (T,),
+    states (T, N, 21 + m) or None, metrics (T, N, 3), loop wall time, compile time).
+    """
+    reg = scenario.regulator
+    meas = reg.measurements
+    rigid = rate0 is not None
+    N, m = X0.shape[0], delta0.shape[-1]
+    p, refs = pack_params(reg), pack_refs(meas)
+    stacked, G = model_matrices(reg.internal_model, None)
+    J = np.ascontiguousarray(scenario.plant.inertia, dtype=float).ravel()
+    J_inv = np.ascontiguousarray(np.linalg.inv(scenario.plant.inertia), dtype=float).ravel()
+    y_ring = np.ascontiguousarray(meas.y_ring, dtype=float)
+    xr_inv = np.ascontiguousarray(np.linalg.inv(meas.X_r), dtype=float).ravel()
+    exo_true = scenario.exosystem
+    Z = np.zeros((N, 21 + m))
+    Z[:, 0:9] = X0.reshape(N, 9)
+    Z[:, 9:18] = np.asarray(scenario.exosystem_initial, dtype=float).ravel()
     if rigid:
-        states['rate'] = zs[..., :3]
-    return Trajectory(t, states, metrics, 'continuous', dt, wall, n)
+        Z[:, 18:21] = rate0
+    Z[:, 21:] = delta0
+    T = _record_rows(n, every)
+    ks = np.minimum(np.arange(T) * every, n)
+    t = ks * dt
+    w_rec = np.ascontiguousarray(w_of_t.at(t))
+    if w_rec.shape[1] != m:                 # no metric |w - delta| without a matching model
+        w_rec = np.zeros((T, 0))
+    met = np.zeros((T, N, 3))
+    states = np.zeros((T, N, 21 + m)) if full_state else np.zeros((0, 0, 0))
+    consts = (p, refs, stacked, G, y_ring, J, J_inv, rigid, xr_inv)
+
+    def velocities(k0: int, k1: int) -> np.ndarray:
+        # Omega_d at t_k, t_k + dt/2, t_k + dt for the steps k0 .. k1 - 1 (the stage times)
+        tk = np.arange(k0, max(k1, k0 + 1)) * dt
+        times = np.stack([tk, tk + 0.5 * dt, tk + dt], axis=1)
+        return np.ascontiguousarray(exo_true.velocity(w_of_t.at(times)))
+
+    def warm() -> None:
+        kernels.continuous_chunk(*consts, velocities(0, 1), w_rec, 0, 1, n, dt, every,
+                                 Z[:1].copy(), met.copy(), states[:, :1].copy())
+
+    compile_s = jit.timed(warm)
+    start = time.perf_counter()
+    for k0, k1 in _chunks(n, progress):
+        kernels.continuous_chunk(*consts, velocities(k0, k1), w_rec, k0, k1, n, dt, every, Z,
+                                 met, states)
+    wall = time.perf_counter() - start
+    return t, (states if full_state else None), met, wall, compile_s
 
 
 def _generic_continuous(scenario: Scenario, n: int, dt: float, X0: np.ndarray,

@@ -13,10 +13,11 @@ import numpy as np
 
 from ..config import PlantConfig
 from ..control.exosystem import Exosystem
+from ..lie import jit
 from ..lie.base import MatrixLieGroup
+from ..lie import kernels as so3k
+from . import kernels
 from .plants import RigidBody, step_kinematic, step_rigid_body
-from . import scalar_so3
-from .scalar_so3 import magnus4_left_step, mul, rexp, RigidBodyStepper, transpose_apply
 
 _GAUSS = (0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0)
 
@@ -49,12 +50,16 @@ class ReferenceGenerator:
         return ReferenceState(float(t0), np.array(X_d0, dtype=float), self.exo.w0.copy())
 
     def __post_init__(self) -> None:
-        """Pick the float path for SO(3) (the per-sample hot path of the exosystem node)."""
+        """Pick the compiled path for SO(3) (the per-sample hot path of the exosystem node)."""
         object.__setattr__(self, '_so3', self.group.name == 'SO3'
                            and self.exo.velocity_dim == 3)
         object.__setattr__(self, '_per_dt', {})
 
-    def _matrices(self, h: float) -> tuple:
+    def warm_up(self, X_d0: np.ndarray, dt: float) -> float:
+        """Compile or load the reference kernel (one step from X_d0); return the time in s."""
+        return jit.timed(lambda: self.advance(self.initial_state(X_d0), float(dt)))
+
+    def magnus_matrices(self, h: float) -> tuple:
         """Return [C Phi(c1 h); C Phi(c2 h); Phi(h)] (6 + m, m) for one Magnus step; cached."""
         mats = self._per_dt.get(h)
         if mats is None:
@@ -72,20 +77,12 @@ class ReferenceGenerator:
         h = dt / self.substeps
         X_d, w = state.X_d, state.w
         if self._so3:
-            stacked = self._matrices(h)
-            native = scalar_so3.NATIVE
-            if native is not None and w.dtype == np.float64 and w.ndim == 1:
-                X_n, w_n = np.empty((3, 3)), np.empty(w.shape)
-                native.reference_step(np.ascontiguousarray(X_d), np.ascontiguousarray(w),
-                                      stacked, h, self.substeps, X_n, w_n)
-                return ReferenceState(state.t + dt, X_n, w_n)
-            X = X_d.ravel().tolist()
-            for _ in range(self.substeps):
-                out = stacked @ w
-                a = out[:6].tolist()
-                X = magnus4_left_step(X, a[:3], a[3:], h)
-                w = out[6:]
-            return ReferenceState(state.t + dt, np.array(X).reshape(3, 3), w)
+            # The compiled Magnus step (sim.kernels), the exosystem node's hot path.
+            w_n = np.empty(w.shape[0])
+            X = kernels.reference_step(tuple(X_d.ravel().tolist()),
+                                       np.ascontiguousarray(w, dtype=float),
+                                       self.magnus_matrices(h), h, self.substeps, w_n)
+            return ReferenceState(state.t + dt, np.array(X).reshape(3, 3), w_n)
         phi1, phi2, phi = (exo.transition(c * h) for c in (*_GAUSS, 1.0))
         for _ in range(self.substeps):
             A1 = g.hat(exo.velocity(phi1 @ w))
@@ -129,15 +126,19 @@ class SampledPlant:
         """Precompute the rigid body (validates the inertia)."""
         body = RigidBody(self.config.inertia) if self.config.model == 'rigid_body' else None
         object.__setattr__(self, 'body', body)
-        # SO(3): the float path (one vehicle per call, the plant node's hot path).
-        so3 = self.group.name == 'SO3'
-        object.__setattr__(self, '_so3', so3)
-        object.__setattr__(self, '_stepper', None if body is None or not so3 else
-                           RigidBodyStepper(body.J.tolist(), body.J_inv.tolist(),
-                                            self.config.substeps))
+        # SO(3): the compiled steps of sim.kernels (one vehicle per call, the plant node's
+        # hot path).
+        object.__setattr__(self, '_so3', self.group.name == 'SO3')
         if body is not None:
-            object.__setattr__(self, '_J', np.ascontiguousarray(body.J, dtype=float))
-            object.__setattr__(self, '_J_inv', np.ascontiguousarray(body.J_inv, dtype=float))
+            object.__setattr__(self, '_J', np.ascontiguousarray(body.J.ravel(), dtype=float))
+            object.__setattr__(self, '_J_inv',
+                               np.ascontiguousarray(body.J_inv.ravel(), dtype=float))
+
+    def warm_up(self, dt: float) -> float:
+        """Compile or load the plant's kernels (one step from the initial state); time in s."""
+        state = self.initial_state()
+        return jit.timed(lambda: self.advance(state, np.zeros(self.group.tangent_dim),
+                                              float(dt)))
 
     def initial_state(self, t0: float = 0.0) -> PlantState:
         """State at t0 from the configuration."""
@@ -170,8 +171,8 @@ class SampledPlant:
     @staticmethod
     def _body_directions(state: PlantState, inertial: list) -> list:
         """Return R^T d for each inertial direction d (SO(3), float lists)."""
-        R = state.X.ravel().tolist()
-        return [transpose_apply(R, d) for d in inertial]
+        R = tuple(state.X.ravel().tolist())
+        return [list(so3k.apply_transpose(R, tuple(d))) for d in inertial]
 
     def measure_lists(self, state: PlantState, inertial_directions: list,
                       rng: Optional[np.random.Generator] = None) -> tuple[list, list]:
@@ -193,25 +194,17 @@ class SampledPlant:
              list(command) if isinstance(command, (list, tuple)) else None)
         if self._so3 and v is not None and len(v) == 3 and state.X.shape == (3, 3) and \
                 all(type(c) is float for c in v):
-            # Float path; anything non-finite takes the checked numpy path (which raises).
-            stepper = self._stepper
-            if stepper is not None:
-                rate = state.rate.tolist()
-                if math.isfinite(sum(v) + sum(rate) + dt) and dt > 0.0:
-                    native = scalar_so3.NATIVE
-                    if native is not None:
-                        R, om = np.empty((3, 3)), np.empty(3)
-                        native.rigid_body_step(np.ascontiguousarray(state.X, dtype=float),
-                                               rate, v, dt, self._J, self._J_inv,
-                                               self.config.substeps, R, om)
-                        return PlantState(state.t + dt, R, om)
-                    R, rate = stepper.step(state.X.ravel().tolist(), rate, v, dt)
-                    return PlantState(state.t + dt, np.array(R).reshape(3, 3),
-                                      np.array(rate))
-            elif self.body is None and math.isfinite(sum(v) + dt) and dt > 0.0:
-                X = np.array(mul(state.X.ravel().tolist(),
-                                 rexp(dt * v[0], dt * v[1], dt * v[2]))).reshape(3, 3)
-                return PlantState(state.t + dt, X, np.array(v))
+            # Compiled path; anything non-finite takes the checked numpy path (which raises).
+            rate = state.rate.tolist()
+            if math.isfinite(sum(v) + sum(rate) + dt) and dt > 0.0:
+                R0 = tuple(state.X.ravel().tolist())
+                if self.body is not None:
+                    R, om = kernels.rigid_body_step(R0, tuple(rate), tuple(v), float(dt),
+                                                    self._J, self._J_inv,
+                                                    self.config.substeps)
+                    return PlantState(state.t + dt, np.array(R).reshape(3, 3), np.array(om))
+                X = kernels.kinematic_step(R0, tuple(v), float(dt))
+                return PlantState(state.t + dt, np.array(X).reshape(3, 3), np.array(v))
         if self.body is not None:
             R, rate = step_rigid_body(state.X, state.rate, command, dt, self.body,
                                       substeps=self.config.substeps)

@@ -108,6 +108,7 @@ def summary(scenario: Scenario, traj: Trajectory, duration: float,
         'dt': float(traj.dt),
         'steps': int(traj.steps),
         'wall_time_s': float(traj.wall_time_s),
+        'compile_time_s': float(traj.compile_time_s),
         'metric_definitions': {
             'attitude_error': ('tr(I - R_e), R_e = R^T R_d X_r^-1' if scenario.group.name == 'SO3'
                                else '|log(E_r)|, E_r = X^-1 X_d X_r^-1'),

@@ -1,0 +1,365 @@
+"""
+The SO(3) plant, reference and closed loops on scalars: whole trajectories compiled.
+
+One source, compiled by numba (:func:`lie_regulator_ros.lie.jit.jit`), for
+
+* the per-sample steps the nodes call once per period: the rigid body
+  (:func:`rigid_body_step`, RKMK4 with the torque held, eq. of :func:`.plants.step_rigid_body`),
+  the kinematic plant (:func:`kinematic_step`, X exp(dt v)) and the exosystem's X_d
+  (:func:`reference_step`, fourth-order Magnus with w exact at the Gauss nodes);
+* the sampled-data closed loop (:func:`sampled_run`): measurement, the regulator step of
+  ``control.kernels`` (the node's), plant and reference, recorded, in one call;
+* the continuous closed loop (:func:`continuous_chunk`): the RKMK4 scheme of
+  :func:`.integrators.so3_rkmk4_step` on (R, R_d, Omega, delta) with the law in the stages,
+  for N trajectories in parallel over every core (prange), metrics computed in the loop.
+
+The batched numpy transcription (:mod:`.plants`, :mod:`.integrators`, :mod:`.components`'
+generic path, ``control.so3``) is the reference these are tested against
+(test/sim/test_kernels.py, to 1e-12 per step).  Layout of a continuous trajectory's state
+row z: R (9), R_d (9), Omega (3), delta (m).
+"""
+
+import math
+
+import numpy as np
+
+from ..control import kernels as reg
+from ..lie import kernels as so3
+from ..lie.jit import jit, prange
+
+_SQRT3_12 = math.sqrt(3.0) / 12.0
+
+
+@jit(inline=True)
+def omega_dot(o: tuple, g: tuple, j: np.ndarray, ji: np.ndarray) -> tuple:
+    """Euler's equation Omega' = (Gamma - Omega x J^T Omega) J^-T (the reference's order)."""
+    o0, o1, o2 = o
+    jo0 = o0 * j[0] + o1 * j[3] + o2 * j[6]
+    jo1 = o0 * j[1] + o1 * j[4] + o2 * j[7]
+    jo2 = o0 * j[2] + o1 * j[5] + o2 * j[8]
+    x0 = g[0] - (o1 * jo2 - o2 * jo1)
+    x1 = g[1] - (o2 * jo0 - o0 * jo2)
+    x2 = g[2] - (o0 * jo1 - o1 * jo0)
+    return (x0 * ji[0] + x1 * ji[3] + x2 * ji[6], x0 * ji[1] + x1 * ji[4] + x2 * ji[7],
+            x0 * ji[2] + x1 * ji[5] + x2 * ji[8])
+
+
+@jit
+def rigid_body_step(R: tuple, omega: tuple, torque: tuple, dt: float, j: np.ndarray,
+                    ji: np.ndarray, substeps: int) -> tuple:
+    """
+    Advance R' = R hat(Omega), J Omega' = -Omega x J Omega + Gamma over dt, torque held.
+
+    RKMK4 in ``substeps`` equal steps: the rotation's velocity is Omega itself, so each
+    stage needs Euler's equation and one dexp^-1 correction.  j, ji: J and J^-1 (9,).
+    """
+    h = dt / substeps
+    hh, hs = 0.5 * h, h / 6.0
+    for _ in range(substeps):
+        o = omega
+        k1 = omega_dot(o, torque, j, ji)
+        w2 = so3.axpy(o, hh, k1)
+        k2 = omega_dot(w2, torque, j, ji)
+        d2 = so3.dexpinv(so3.scale(hh, o), w2)
+        w3 = so3.axpy(o, hh, k2)
+        k3 = omega_dot(w3, torque, j, ji)
+        d3 = so3.dexpinv(so3.scale(hh, d2), w3)
+        w4 = so3.axpy(o, h, k3)
+        k4 = omega_dot(w4, torque, j, ji)
+        d4 = so3.dexpinv(so3.scale(h, d3), w4)
+        th = so3.rk4_combine(hs, o, d2, d3, d4)
+        R = so3.mul(R, so3.exp(th[0], th[1], th[2]))
+        inc = so3.rk4_combine(hs, k1, k2, k3, k4)
+        omega = (o[0] + inc[0], o[1] + inc[1], o[2] + inc[2])
+    return R, omega
+
+
+@jit
+def kinematic_step(R: tuple, v: tuple, dt: float) -> tuple:
+    """Advance X' = X hat(v) over dt with v held: X exp(dt v) (exact)."""
+    return so3.mul(R, so3.exp(dt * v[0], dt * v[1], dt * v[2]))
+
+
+@jit
+def reference_step(X: tuple, w: np.ndarray, stacked: np.ndarray, h: float, substeps: int,
+                   w_out: np.ndarray) -> tuple:
+    """
+    Advance the exosystem X_d' = hat(C w) X_d, w' = S w by `substeps` steps of size h.
+
+    stacked = [C Phi(c1 h); C Phi(c2 h); Phi(h)] with the Gauss nodes c = 1/2 -+ sqrt(3)/6:
+    the velocity a_i = C w(t + c_i h) is exact, X_d advances by exp(Omega) X_d with Omega =
+    h/2 (a1 + a2) + sqrt(3)/12 h^2 (a2 x a1) (fourth-order Magnus), w by Phi(h) exactly.
+    Writes w(t + substeps h) into w_out; returns X_d.
+    """
+    m = w.shape[0]
+    for i in range(m):
+        w_out[i] = w[i]
+    tmp = np.empty(m)
+    c = _SQRT3_12 * h * h
+    hh = 0.5 * h
+    for _ in range(substeps):
+        p0 = p1 = p2 = q0 = q1 = q2 = 0.0
+        for k in range(m):
+            wk = w_out[k]
+            p0 += stacked[0, k] * wk
+            p1 += stacked[1, k] * wk
+            p2 += stacked[2, k] * wk
+            q0 += stacked[3, k] * wk
+            q1 += stacked[4, k] * wk
+            q2 += stacked[5, k] * wk
+        for r in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += stacked[6 + r, k] * w_out[k]
+            tmp[r] = acc
+        for r in range(m):
+            w_out[r] = tmp[r]
+        X = so3.mul(so3.exp(hh * (p0 + q0) + c * (q1 * p2 - q2 * p1),
+                            hh * (p1 + q1) + c * (q2 * p0 - q0 * p2),
+                            hh * (p2 + q2) + c * (q0 * p1 - q1 * p0)), X)
+    return X
+
+
+@jit(inline=True)
+def body_directions(R: tuple, Rd: tuple, y_ring: np.ndarray, out: np.ndarray) -> None:
+    """Write y_i = R^T R_d y°_i (eq. of the measurements y_i = X^-1 X_d y°_i) into out."""
+    for i in range(y_ring.shape[0]):
+        d = so3.apply(Rd, (y_ring[i, 0], y_ring[i, 1], y_ring[i, 2]))
+        v = so3.apply_transpose(R, d)
+        out[i, 0], out[i, 1], out[i, 2] = v[0], v[1], v[2]
+
+
+@jit
+def _tuple9(a: np.ndarray) -> tuple:
+    return (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8])
+
+
+@jit
+def _put(out: np.ndarray, v: tuple) -> None:
+    for k in range(len(v)):
+        out[k] = v[k]
+
+
+@jit
+def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarray,
+                w: np.ndarray, ref_stacked: np.ndarray, y_ring: np.ndarray, j: np.ndarray,
+                ji: np.ndarray, rigid: bool, substeps: int, k0: int, k1: int, n: int,
+                dt: float, noise_y: np.ndarray, noise_rate: np.ndarray, every: int,
+                rec: np.ndarray) -> None:
+    """
+    Run periods k0 .. k1 - 1 (and k = n when k1 = n) of the sampled-data loop of the nodes.
+
+    Per period k: y = R^T R_d y° (+ noise_y[k - k0]), rate = Omega (+ noise_rate[k - k0]),
+    the regulator step of ``control.kernels`` (state gs), then the plant held at the command
+    over dt and the reference advanced by dt.  The states are updated in place: gs (the
+    regulator's), ps = (R (9), Omega (3)), rd = R_d (9), w.  Rows of rec (at k % every == 0
+    and k = n; row k // every, the last row for k = n): t, X (9), X_d (9), rate (3), delta
+    (m), w (m_w), command (3), Omega^c (3), the regulator's attitude after its step (9).
+    Noise arrays are empty when there is none.
+    """
+    p, refs, stacked, G = reg.unpack(consts)
+    m = stacked.shape[1]
+    mw = w.shape[0]
+    nu = y_ring.shape[0]
+    y = np.empty((nu, 3))
+    rate = np.empty(3)
+    L = reg.state_size(m)
+    out = np.empty(L + reg.INFO_SIZE)
+    no_array = np.empty(0)
+    w_next = np.empty(mw)
+    R = _tuple9(ps[0:9])
+    om = (ps[9], ps[10], ps[11])
+    Rd = _tuple9(rd)
+    last = k1 if k1 < n else n + 1
+    for k in range(k0, last):
+        body_directions(R, Rd, y_ring, y)
+        if noise_y.shape[0] > 0:
+            for i in range(nu):
+                for a in range(3):
+                    y[i, a] += noise_y[k - k0, 3 * i + a]
+        rate[0], rate[1], rate[2] = om
+        if noise_rate.shape[0] > 0:
+            for a in range(3):
+                rate[a] += noise_rate[k - k0, a]
+        reg.step(p, refs, stacked, G, gs, y, rate, dt, no_array, no_array, out)
+        cmd = (out[L + reg.CMD], out[L + reg.CMD + 1], out[L + reg.CMD + 2])
+        if k % every == 0 or k == n:
+            r = rec[k // every if k % every == 0 else n // every + 1]
+            r[0] = k * dt
+            _put(r[1:10], R)
+            _put(r[10:19], Rd)
+            _put(r[19:22], om)
+            r[22:22 + m] = gs[:m]
+            r[22 + m:22 + m + mw] = w
+            o = 22 + m + mw
+            _put(r[o:o + 3], cmd)
+            if p[reg.BACKSTEPPING] != 0.0 and out[L + reg.HELD] == 0.0:
+                r[o + 3:o + 6] = out[L + reg.OMEGA_C:L + reg.OMEGA_C + 3]
+            else:
+                r[o + 3:o + 6] = np.nan
+            r[o + 6:o + 15] = out[m:m + 9]
+        if k == n:
+            break
+        gs[:L] = out[:L]
+        if rigid:
+            R, om = rigid_body_step(R, om, cmd, dt, j, ji, substeps)
+        else:
+            R = kinematic_step(R, cmd, dt)
+            om = cmd
+        Rd = reference_step(Rd, w, ref_stacked, dt, 1, w_next)
+        w[:] = w_next
+    _put(ps[0:9], R)
+    _put(ps[9:12], om)
+    _put(rd, Rd)
+
+
+@jit(inline=True)
+def continuous_field(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
+                     y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
+                     u: tuple, R: tuple, Rd: tuple, om: tuple, delta: np.ndarray,
+                     y: np.ndarray, delta_dot: np.ndarray) -> tuple:
+    """
+    Return (xi_R, xi_Rd, Omega') of the closed loop and write delta' into delta_dot.
+
+    The law (Proposition 3, or 2 for a kinematic plant) at the true state, continuous-time
+    internal model (stacked = [C; C S; S], G = 2 C^T); xi_Rd = R_d^T Omega_d with u =
+    Omega_d(t); rigid body: xi_R = Omega, Omega' = J^-1 (Gamma - Omega x J Omega);
+    kinematic: xi_R = Omega^c.  y: (nu, 3) scratch.
+    """
+    body_directions(R, Rd, y_ring, y)
+    D, cs = reg.model_rows(stacked, delta)
+    rate = om if rigid else (0.0, 0.0, 0.0)
+    command, beta, _, _, _ = reg.law(p, refs, R, y, rate, D, cs, True)
+    reg.model_update(stacked, G, delta, beta, True, delta_dot)
+    xi_d = so3.apply_transpose(Rd, u)
+    if not rigid:
+        return command, xi_d, (0.0, 0.0, 0.0)
+    o0, o1, o2 = om
+    jo0 = j[0] * o0 + j[1] * o1 + j[2] * o2
+    jo1 = j[3] * o0 + j[4] * o1 + j[5] * o2
+    jo2 = j[6] * o0 + j[7] * o1 + j[8] * o2
+    g0 = command[0] - (o1 * jo2 - o2 * jo1)
+    g1 = command[1] - (o2 * jo0 - o0 * jo2)
+    g2 = command[2] - (o0 * jo1 - o1 * jo0)
+    return om, xi_d, (ji[0] * g0 + ji[1] * g1 + ji[2] * g2, ji[3] * g0 + ji[4] * g1 + ji[5] * g2,
+                      ji[6] * g0 + ji[7] * g1 + ji[8] * g2)
+
+
+@jit
+def rkmk4_step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
+               y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool, vel: np.ndarray,
+               z: np.ndarray, h: float, y: np.ndarray, work: np.ndarray) -> None:
+    """
+    Advance one trajectory z = (R, R_d, Omega, delta) by one RKMK4 step of size h.
+
+    The RK4 tableau in the algebra with the left-trivialised dexp^-1 of :mod:`..lie.kernels`
+    (the scheme of :func:`.integrators.so3_rkmk4_step`), the update X exp(theta); vel (3, 3):
+    Omega_d at t, t + h/2, t + h.  work: (5, m) scratch (four stage slopes and a stage delta).
+    """
+    m = z.shape[0] - 21
+    R, Rd = _tuple9(z[0:9]), _tuple9(z[9:18])
+    om = (z[18], z[19], z[20])
+    delta = z[21:]
+    l1, l2, l3, l4, ds = work[0], work[1], work[2], work[3], work[4]
+    hh = 0.5 * h
+    u1 = (vel[0, 0], vel[0, 1], vel[0, 2])
+    u2 = (vel[1, 0], vel[1, 1], vel[1, 2])
+    u3 = (vel[2, 0], vel[2, 1], vel[2, 2])
+    a1, b1, k1 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, u1, R, Rd, om,
+                                  delta, y, l1)
+    ta, tb = so3.scale(hh, a1), so3.scale(hh, b1)
+    for i in range(m):
+        ds[i] = delta[i] + hh * l1[i]
+    a2, b2, k2 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, u2,
+                                  so3.mul(R, so3.exp(ta[0], ta[1], ta[2])),
+                                  so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2])),
+                                  so3.axpy(om, hh, k1), ds, y, l2)
+    da2, db2 = so3.dexpinv(ta, a2), so3.dexpinv(tb, b2)
+    ta, tb = so3.scale(hh, da2), so3.scale(hh, db2)
+    for i in range(m):
+        ds[i] = delta[i] + hh * l2[i]
+    a3, b3, k3 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, u2,
+                                  so3.mul(R, so3.exp(ta[0], ta[1], ta[2])),
+                                  so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2])),
+                                  so3.axpy(om, hh, k2), ds, y, l3)
+    da3, db3 = so3.dexpinv(ta, a3), so3.dexpinv(tb, b3)
+    ta, tb = so3.scale(h, da3), so3.scale(h, db3)
+    for i in range(m):
+        ds[i] = delta[i] + h * l3[i]
+    a4, b4, k4 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, u3,
+                                  so3.mul(R, so3.exp(ta[0], ta[1], ta[2])),
+                                  so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2])),
+                                  so3.axpy(om, h, k3), ds, y, l4)
+    da4, db4 = so3.dexpinv(ta, a4), so3.dexpinv(tb, b4)
+    hs = h / 6.0
+    tha = so3.rk4_combine(hs, a1, da2, da3, da4)
+    thb = so3.rk4_combine(hs, b1, db2, db3, db4)
+    if rigid:
+        inc = so3.rk4_combine(hs, k1, k2, k3, k4)
+        z[18], z[19], z[20] = om[0] + inc[0], om[1] + inc[1], om[2] + inc[2]
+    for i in range(m):
+        delta[i] = delta[i] + hs * (l1[i] + 2.0 * (l2[i] + l3[i]) + l4[i])
+    _put(z[0:9], so3.mul(R, so3.exp(tha[0], tha[1], tha[2])))
+    _put(z[9:18], so3.mul(Rd, so3.exp(thb[0], thb[1], thb[2])))
+
+
+@jit
+def metrics(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, y_ring: np.ndarray,
+            xr_inv: np.ndarray, rigid: bool, z: np.ndarray, w: np.ndarray,
+            y: np.ndarray) -> tuple:
+    """
+    Return (tr(I - R_e), |Omega - Omega^c|, |w - delta|) of one state z.
+
+    R_e = R^T R_d X_r^-1; Omega^c = R^T C delta + k_p/2 sigma (NaN for a kinematic plant);
+    w: the exosystem's state at that instant.
+    """
+    R, Rd = _tuple9(z[0:9]), _tuple9(z[9:18])
+    E = so3.mul(so3.mul((R[0], R[3], R[6], R[1], R[4], R[7], R[2], R[5], R[8]), Rd),
+                _tuple9(xr_inv))
+    att = 3.0 - (E[0] + E[4] + E[8])
+    m = z.shape[0] - 21
+    delta = z[21:]
+    rerr = math.nan
+    if rigid:
+        body_directions(R, Rd, y_ring, y)
+        D, cs = reg.model_rows(stacked, delta)
+        om = (z[18], z[19], z[20])
+        _, _, oc, _, _ = reg.law(p, refs, R, y, om, D, cs, True)
+        x0, x1, x2 = om[0] - oc[0], om[1] - oc[1], om[2] - oc[2]
+        rerr = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    acc = 0.0
+    for i in range(min(m, w.shape[0])):
+        d = w[i] - delta[i]
+        acc += d * d
+    return att, rerr, math.sqrt(acc)
+
+
+@jit(parallel=True)
+def continuous_chunk(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
+                     y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
+                     xr_inv: np.ndarray, vel: np.ndarray, w_rec: np.ndarray, k0: int, k1: int,
+                     n: int, dt: float, every: int, Z: np.ndarray, met: np.ndarray,
+                     states: np.ndarray) -> None:
+    """
+    Advance N trajectories Z (N, 21 + m) from step k0 to k1 of n, in parallel, recording.
+
+    vel (k1 - k0, 3, 3): Omega_d at the stage times of each step; w_rec (T, m) the exosystem
+    state at the recorded instants (k % every == 0 and k = n); met (T, N, 3) receives the
+    metrics of :func:`metrics` there and states (T, N, 21 + m), if not empty, the states.
+    """
+    N = Z.shape[0]
+    m = Z.shape[1] - 21
+    for b in prange(N):
+        z = Z[b]
+        y = np.empty((y_ring.shape[0], 3))
+        work = np.empty((5, m))
+        for k in range(k0, k1 + 1):
+            if k % every == 0 or k == n:
+                row = k // every if k % every == 0 else (n // every) + 1
+                a, r, e = metrics(p, refs, stacked, y_ring, xr_inv, rigid, z, w_rec[row], y)
+                met[row, b, 0], met[row, b, 1], met[row, b, 2] = a, r, e
+                if states.shape[0] > 0:
+                    states[row, b, :] = z
+            if k == k1:
+                break
+            rkmk4_step(p, refs, stacked, G, y_ring, j, ji, rigid, vel[k - k0], z, dt, y, work)
