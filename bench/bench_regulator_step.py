@@ -8,7 +8,7 @@ rounds so that machine noise hits every variant alike:
 
 * node step (kernel): ``SampledRegulator(cfg).step(state, y, rate, dt)`` as the regulator
   node calls it (the compiled kernel when built, else the Python float kernel; the row
-  names the backend, ``LIE_REGULATOR_NATIVE=0`` forces Python; the returned state is fed
+  names the backend, ``NUMBA_DISABLE_JIT=1`` runs the kernel as Python; the returned state is fed
   to the next call);
 * node step (numpy reference): the same with ``SampledRegulator(cfg, fast=False)``;
 * SO(3) law (numpy): :func:`lie_regulator_ros.control.so3.backstepping_law`;
@@ -39,7 +39,7 @@ from lie_regulator_ros.control.regulator import SampledRegulator
 from lie_regulator_ros.control.theorem1 import theorem1_law
 
 NAME = 'regulator_step'
-P50_TARGET_US = 10.0
+P50_TARGET_US = 2.0
 RATIO_TARGET = 5.0
 INFO_ONLY = ('node_step_numpy', 'law_numpy')
 
@@ -164,7 +164,7 @@ def run(quick: bool) -> dict:
     def pp(s: dict) -> str:
         return f"p50 {harness.fmt_us(s['p50_us'])}, p99 {harness.fmt_us(s['p99_us'])}"
 
-    # 'native' (compiled _so3_native) or 'python' (no extension, or LIE_REGULATOR_NATIVE=0)
+    # 'numba' (compiled control.kernels) or 'python' (NUMBA_DISABLE_JIT=1)
     backend = SampledRegulator(scenario.regulator).backend
     rows = [
         harness.row(f'SO(3) backstepping step as the node calls it (kernel: {backend}): p50',

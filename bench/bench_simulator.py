@@ -15,7 +15,12 @@ The speed ratio uses the solve_ivp run and the run at the selected dt (same proc
 after the other); three interleaved repetitions over the first 10 s give its spread.
 """
 
+import json
+import os
+from pathlib import Path
+import subprocess
 import sys
+import tempfile
 import time
 from typing import Optional
 
@@ -28,7 +33,9 @@ from lie_regulator_ros.sim.closed_loop import simulate
 
 NAME = 'simulator'
 TOLERANCE = 1e-6
-RATIO_TARGET = 5.0
+RATIO_TARGET = 100.0
+#: Real-time factor at the paper's dt (issue 14).
+RTF_TARGET = 2000.0
 PAPER_DT = 0.01
 #: Candidate steps (s), each dividing 400 s (and the quick horizons) exactly.
 CANDIDATES = (0.04, 0.025, 0.02, 0.01, 0.005, 0.004, 0.0032, 0.0025, 0.002, 0.0016)
@@ -44,6 +51,47 @@ def package_final(scenario, duration: float, dt: float) -> tuple[dict, float, in
     wall = time.perf_counter() - t0
     final = {k: traj.states[k][-1] for k in ('X', 'X_d', 'rate', 'delta')}
     return final, wall, traj.steps
+
+
+def start_times(config: Path) -> dict:
+    """
+    Cold (compiling) and cached start of `lie-regulator simulate` and of the regulator step.
+
+    Each runs in a fresh interpreter with NUMBA_CACHE_DIR set to a new empty folder (cold:
+    numba compiles every kernel and writes the cache), then again with the same folder
+    (cached: numba loads the compiled code).  Reported: the compile_time_s of summary.json
+    (simulate, sampled and continuous) and SampledRegulator.warm_up (the node's start-up).
+    """
+    probe = (
+        'import json, sys\n'
+        'from lie_regulator_ros.config import load_scenario\n'
+        'from lie_regulator_ros.control.regulator import SampledRegulator\n'
+        'sc = load_scenario(sys.argv[1])\n'
+        'print(json.dumps({"regulator_warm_up_s": SampledRegulator(sc.regulator)'
+        '.warm_up(sc.control_period)}))\n')
+    out = {}
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as runs:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        cli = str(Path(sys.executable).with_name('lie-regulator'))
+        for label in ('cold', 'cached'):
+            t0 = time.perf_counter()
+            node = subprocess.run([sys.executable, '-c', probe, str(config)], env=env,
+                                  capture_output=True, text=True, check=True, timeout=600)
+            node_wall = time.perf_counter() - t0
+            row = {'regulator_process_s': node_wall,
+                   **json.loads(node.stdout.strip().splitlines()[-1])}
+            for mode in ('sampled', 'continuous'):
+                dest = Path(runs) / f'{label}-{mode}'
+                t0 = time.perf_counter()
+                subprocess.run([cli, 'simulate', str(config), '--duration', '10', '--mode',
+                                mode, '--out', str(dest)], env=env, capture_output=True,
+                               text=True, check=True, timeout=600)
+                summary = json.loads((dest / 'summary.json').read_text())
+                row[f'simulate_{mode}_process_s'] = time.perf_counter() - t0
+                row[f'simulate_{mode}_compile_time_s'] = summary['compile_time_s']
+                row[f'simulate_{mode}_wall_time_s'] = summary['wall_time_s']
+            out[label] = row
+    return out
 
 
 def max_error(errors: dict) -> float:
@@ -136,7 +184,7 @@ def run(quick: bool) -> dict:
         rows.append(harness.row(
             f'Simulator real-time factor at dt = {best:g} s', f"{duration / sel['wall_s']:.1f}x"
             ' real time', f'{duration / ivp_wall:.1f}x real time (solve_ivp)', None,
-            'report (stretch: 100x)', None, real_time_factor=duration / sel['wall_s']))
+            'report', None, real_time_factor=duration / sel['wall_s']))
     else:
         rows.append(harness.row(
             f'Simulator {duration:g} s scenario: dt meeting {TOLERANCE:g} agreement',
@@ -146,7 +194,22 @@ def run(quick: bool) -> dict:
     rows.append(harness.row(
         f'Simulator at the paper dt = {PAPER_DT:g} s{suffix}',
         f"{harness.fmt_s(paper['wall_s'])}, {duration / paper['wall_s']:.1f}x real time, max "
-        f"error {paper['max_error']:.1e}", harness.fmt_s(ivp_wall), ivp_wall / paper['wall_s']))
+        f"error {paper['max_error']:.1e}", harness.fmt_s(ivp_wall), ivp_wall / paper['wall_s'],
+        f'>= {RTF_TARGET:g}x real time', duration / paper['wall_s'] >= RTF_TARGET,
+        real_time_factor=duration / paper['wall_s']))
+    # Start-up: compiling against loading the kernels (issue 14, item 5).
+    starts = start_times(harness.SCENARIO)
+    details['start_times'] = starts
+    for label in ('cold', 'cached'):
+        st = starts[label]
+        rows.append(harness.row(
+            f'Start-up, {label} numba cache: regulator_node kernels (warm_up) / '
+            f'lie-regulator simulate (compile_time_s, sampled / continuous)',
+            f"{st['regulator_warm_up_s']:.2f} s / {st['simulate_sampled_compile_time_s']:.2f}"
+            f" s / {st['simulate_continuous_compile_time_s']:.2f} s",
+            f"processes {st['regulator_process_s']:.1f} s / "
+            f"{st['simulate_sampled_process_s']:.1f} s / "
+            f"{st['simulate_continuous_process_s']:.1f} s", None, 'report', None))
     # Repeatability: three interleaved repetitions over a short window.
     window = 5.0 if quick else 10.0
     dt_rep = best or PAPER_DT

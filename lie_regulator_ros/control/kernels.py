@@ -13,10 +13,12 @@ Layouts (all float64 arrays, so that one call carries everything):
 * ``params`` (:data:`P_SIZE`): the law's constants, see :func:`pack_params` in
   :mod:`.regulator`;
 * ``refs`` (nu, 4): per direction (w_i, y_i^r);
-* ``stacked`` (6 + m, m), ``G`` (m, 3): per period, ``stacked @ delta = [C delta; C S
+* ``stacked`` (6 + m rows), ``G`` (m, 3): per period, ``stacked @ delta = [C delta; C S
   delta; A delta]`` and ``A delta + G beta`` is the exact ZOH update delta+ (A = expm(S dt),
-  G = 2 Psi C^T) or, in continuous time, delta' (A = S, G = 2 C^T);
-* the regulator state (:func:`state_size`, m = the columns of ``stacked``): delta (m),
+  G = 2 Psi C^T) or, in continuous time, delta' (A = S, G = 2 C^T).  ``stacked`` is stored
+  by rows of (column, value) pairs (:func:`sparse`): the harmonic exosystem's S, Phi and C
+  have at most three non-zeros per row, so a product costs 3 (6 + m) instead of (6 + m) m;
+* the regulator state (:func:`state_size`, m = the rows of ``stacked`` less 6): delta (m),
   attitude (9, row-major), last rate (3), last command (3), steps, has-last-rate,
   has-last-command (a longer buffer is read up to there);
 * a step's output: the next state, then the command (3), the cost, Omega~ (3),
@@ -33,8 +35,8 @@ from ..lie.jit import jit
 # params indices
 BACKSTEPPING, C_SIGMA, C_GAMMA, C_BETA, K_P, K_I, K_D = 0, 1, 2, 3, 4, 5, 6
 CONING, LINEAR_PREDICTION, ANTI_WINDUP, HAS_LIMIT, LIMIT, INERTIA, CC = 7, 8, 9, 10, 11, 14, 23
-NU, M = 32, 33
-P_SIZE = 34
+NU, M, KS = 32, 33, 34
+P_SIZE = 35
 #: Entries of a step's output after the next state: command 3, cost, Omega~ 3, Omega^c 3,
 #: saturated, held.
 INFO_SIZE = 12
@@ -144,19 +146,41 @@ def law(p: np.ndarray, refs: np.ndarray, R: tuple, y: np.ndarray, rate: tuple,
     return torque, (be0, be1, be2), oc, (x0, x1, x2), 0.5 * cost
 
 
+def sparse(A: np.ndarray) -> np.ndarray:
+    """
+    Return the rows of A as (column, value) pairs, (rows, 2 k), k the most non-zeros in a row.
+
+    Pairs are in increasing column order and padded with (0, 0.0), so :func:`row_dot` adds
+    the same products in the same order as a dense row product (the zeros add nothing).
+    Measured on the paper's model (m = 18): 89 ns for A delta + G beta against 148 ns dense
+    (a compressed-row layout without the padding took 128 ns: its loop bounds cost more).
+    """
+    A = np.asarray(A, dtype=float)
+    cols = [np.flatnonzero(row) for row in A]
+    k = max(1, max(len(c) for c in cols))
+    out = np.zeros((A.shape[0], 2 * k))
+    for r, c in enumerate(cols):
+        out[r, 0:2 * len(c):2] = c
+        out[r, 1:2 * len(c):2] = A[r, c]
+    return out
+
+
+@jit(inline=True)
+def row_dot(sp: np.ndarray, r: int, x: np.ndarray) -> float:
+    """Return row r of the :func:`sparse` matrix sp times x."""
+    acc = 0.0
+    for k in range(0, sp.shape[1], 2):
+        acc += sp[r, k + 1] * x[int(sp[r, k])]
+    return acc
+
+
 @jit(inline=True)
 def model_rows(stacked: np.ndarray, delta: np.ndarray) -> tuple:
     """Return (C delta, C S delta) from the first six rows of `stacked` (see module doc)."""
-    v0 = v1 = v2 = v3 = v4 = v5 = 0.0
-    for c in range(delta.shape[0]):
-        d = delta[c]
-        v0 += stacked[0, c] * d
-        v1 += stacked[1, c] * d
-        v2 += stacked[2, c] * d
-        v3 += stacked[3, c] * d
-        v4 += stacked[4, c] * d
-        v5 += stacked[5, c] * d
-    return (v0, v1, v2), (v3, v4, v5)
+    return ((row_dot(stacked, 0, delta), row_dot(stacked, 1, delta),
+             row_dot(stacked, 2, delta)),
+            (row_dot(stacked, 3, delta), row_dot(stacked, 4, delta),
+             row_dot(stacked, 5, delta)))
 
 
 @jit(inline=True)
@@ -169,9 +193,7 @@ def model_update(stacked: np.ndarray, G: np.ndarray, delta: np.ndarray, beta: tu
     internal model (eq. delta_TH held over the period); continuous: delta' itself.
     """
     for r in range(delta.shape[0]):
-        acc = 0.0
-        for c in range(delta.shape[0]):
-            acc += stacked[6 + r, c] * delta[c]
+        acc = row_dot(stacked, 6 + r, delta)
         if innovate:
             acc = acc + (G[r, 0] * beta[0] + G[r, 1] * beta[1] + G[r, 2] * beta[2])
         out[r] = acc
@@ -229,7 +251,7 @@ def hold(p: np.ndarray, stacked: np.ndarray, state: np.ndarray, rate: np.ndarray
     The attitude is propagated with `rate` if it is finite, else with the last rate; the
     last command is forgotten (no extrapolation across a hold).
     """
-    m = stacked.shape[1]
+    m = stacked.shape[0] - 6
     r = _read3(rate, 0)
     valid = math.isfinite(r[0]) and math.isfinite(r[1]) and math.isfinite(r[2])
     if not valid:
@@ -275,20 +297,25 @@ def command_output(p: np.ndarray, raw: tuple, state: np.ndarray, m: int) -> tupl
 
 @jit
 def unpack(consts: np.ndarray) -> tuple:
-    """Split :func:`pack` output into (params, refs (nu, 4), stacked (6 + m, m), G (m, 3))."""
-    nu, m = int(consts[NU]), int(consts[M])
+    """Split :func:`pack` output into (params, refs (nu, 4), stacked (sparse), G (m, 3))."""
+    nu, m, ks = int(consts[NU]), int(consts[M]), int(consts[KS])
     a = P_SIZE
     b = a + 4 * nu
-    c = b + (6 + m) * m
-    return (consts[:P_SIZE], consts[a:b].reshape((nu, 4)), consts[b:c].reshape((6 + m, m)),
+    c = b + (6 + m) * ks
+    return (consts[:P_SIZE], consts[a:b].reshape((nu, 4)), consts[b:c].reshape((6 + m, ks)),
             consts[c:c + 3 * m].reshape((m, 3)))
 
 
 def pack(params: np.ndarray, refs: np.ndarray, stacked: np.ndarray,
          G: np.ndarray) -> np.ndarray:
-    """Return the one constants array of :func:`node_step` (what :func:`unpack` splits)."""
-    out = np.concatenate([params, refs.ravel(), stacked.ravel(), G.ravel()])
-    out[NU], out[M] = refs.shape[0], stacked.shape[1]
+    """
+    Return the one constants array of :func:`node_step` (what :func:`unpack` splits).
+
+    stacked: the dense (6 + m, m) matrix; it is stored :func:`sparse`.
+    """
+    sp = sparse(stacked)
+    out = np.concatenate([params, refs.ravel(), sp.ravel(), np.ravel(G)])
+    out[NU], out[M], out[KS] = refs.shape[0], stacked.shape[1], sp.shape[1]
     return out
 
 
@@ -303,7 +330,7 @@ def node_step(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np.nda
     can refuse them; else 1 for a step, 0 for a hold.
     """
     p, refs, stacked, G = unpack(consts)
-    m = stacked.shape[1]
+    m = stacked.shape[0] - 6
     if (y.shape[0] != refs.shape[0] or y.shape[1] != 3 or rate.shape[0] != 3
             or state.shape[0] < m + 18 or out.shape[0] < m + 18 + INFO_SIZE
             or (attitude.shape[0] != 0 and attitude.shape[0] != 9)
@@ -325,14 +352,14 @@ def step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
          state: np.ndarray, y: np.ndarray, rate: np.ndarray, dt: float,
          attitude: np.ndarray, feed: np.ndarray, out: np.ndarray) -> bool:
     """
-    One sampled regulator step (module regulator: items 1-3) written into out.
+    Write one sampled regulator step into out (items 1-3 of the module regulator).
 
     attitude: (9,) an externally measured attitude replacing the gyro estimate, or an empty
     array; feed: (6,) the known reference velocity and acceleration (feedforward baseline:
     Delta = Omega_d, Delta' = Omega_d', k_I unused, delta held) or an empty array.  A
     non-finite law output takes :func:`hold`.  Returns False when it held.
     """
-    m = stacked.shape[1]
+    m = stacked.shape[0] - 6
     om = _read3(rate, 0)
     if attitude.shape[0] == 9:
         R = _read9(attitude, 0)

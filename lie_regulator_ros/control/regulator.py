@@ -164,32 +164,32 @@ class RegulatorState:
 
     @property
     def delta(self) -> np.ndarray:
-        """Internal model state delta, (m,)."""
+        """Return the internal model state delta, (m,)."""
         return self._view(0, self._layout[0])
 
     @property
     def attitude(self) -> np.ndarray:
-        """The regulator's attitude estimate X, (n, n)."""
+        """Return the regulator's attitude estimate X, (n, n)."""
         m, n, _ = self._layout
         return self._view(m, m + n * n).reshape(n, n)
 
     @property
     def last_rate(self) -> Optional[np.ndarray]:
-        """Measured velocity at the last step, (k,), or None."""
+        """Return the measured velocity at the last step, (k,), or None."""
         m, n, k = self._layout
         o = m + n * n
         return self._view(o, o + k) if self._buf[o + 2 * k + 1] != 0.0 else None
 
     @property
     def last_command(self) -> Optional[np.ndarray]:
-        """The law's output at the last step, (k,), or None."""
+        """Return the law's output at the last step, (k,), or None."""
         m, n, k = self._layout
         o = m + n * n
         return self._view(o + k, o + 2 * k) if self._buf[o + 2 * k + 2] != 0.0 else None
 
     @property
     def steps(self) -> int:
-        """Number of steps taken."""
+        """Return the number of steps taken."""
         m, n, k = self._layout
         return int(self._buf[m + n * n + 2 * k])
 

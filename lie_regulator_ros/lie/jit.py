@@ -29,7 +29,8 @@ from typing import Callable
 import numba
 
 #: The kernel modules, relative to the package root; a change to any of them recompiles all.
-KERNEL_SOURCES = ('lie/jit.py', 'lie/kernels.py', 'control/kernels.py', 'sim/kernels.py')
+KERNEL_SOURCES = ('lie/jit.py', 'lie/kernels.py', 'lie/se2_kernels.py', 'control/kernels.py',
+                  'control/theorem1_kernels.py', 'sim/kernels.py', 'sim/se2_kernels.py')
 _PACKAGE = Path(__file__).resolve().parent.parent
 _STAMP = 'lie_regulator_kernels.stamp'
 

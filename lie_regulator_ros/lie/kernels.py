@@ -24,7 +24,7 @@ def cross(a: tuple, b: tuple) -> tuple:
 @jit
 def exp(t0: float, t1: float, t2: float) -> tuple:
     """
-    Return exp(hat(t)) as 9 floats (row-major): Rodrigues' formula (eq. of :func:`.so3.exp`).
+    Return the exponential of hat(t) as 9 floats (row-major): Rodrigues' formula.
 
     The coefficients sin(th)/th and (1 - cos th)/th^2 come from q = sin(th/2)/(th/2)
     without cancellation down to th = 0.  A non-finite t gives NaN (Python's math.sin

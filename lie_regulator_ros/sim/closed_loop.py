@@ -21,20 +21,16 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..config import Scenario
+from ..control import kernels as reg_kernels
 from ..control.regulator import model_matrices, pack_params, pack_refs, SampledRegulator
 from ..control.theorem1 import theorem1_law
 from ..lie import jit
-from . import batched_so3
 from . import kernels
+from . import se2_kernels
 from .components import ReferenceGenerator, SampledPlant
 from .integrators import rkmk4_step
 
 MODES = ('continuous', 'sampled')
-#: Continuous SO(3) batches up to this size run the compiled kernel (sim.kernels); larger
-#: ones without full state (Monte-Carlo) the structure-of-arrays numpy path
-#: (sim.batched_so3), which shares the reference between trajectories and was still ~12 %
-#: faster at N = 10 000 (1.43 against 1.26 M trajectory-steps/s, bench_monte_carlo).
-SCALAR_MAX_BATCH = 4
 #: Steps per compiled call of a whole-trajectory kernel: progress is reported, and the
 #: per-chunk tables (reference velocity, noise) stay bounded, between chunks.
 CHUNK_STEPS = 4096
@@ -74,7 +70,7 @@ class _ExactExosystemState:
         return (self._V @ (np.exp(self._lam * t) * self._c)).real
 
     def at(self, t: np.ndarray) -> np.ndarray:
-        """w at each time of t (...,) -> (..., m)."""
+        """Return w at each time of t, (...,) -> (..., m)."""
         t = np.asarray(t, dtype=float)
         e = np.exp(np.multiply.outer(t, self._lam)) * self._c
         return (e @ self._V.T).real
@@ -140,7 +136,7 @@ def _steps(duration: float, dt: float) -> int:
 
 
 def _record_rows(n: int, every: int) -> int:
-    """Recorded samples of an n-step run: k % every == 0, plus k = n."""
+    """Return the number of recorded samples of an n-step run (k % every == 0, and k = n)."""
     return n // every + 1 + (1 if n % every else 0)
 
 
@@ -209,7 +205,7 @@ def _sampled_trajectory(scenario: Scenario, t: np.ndarray, states: dict, dt: flo
 def _sampled_so3(scenario: Scenario, n: int, dt: float, every: int,
                  progress: Optional[Callable[[float], None]], ref: ReferenceGenerator,
                  plant: SampledPlant, reg: SampledRegulator) -> Trajectory:
-    """The sampled loop on SO(3): sim.kernels.sampled_run, one compiled call per chunk."""
+    """Run the sampled loop on SO(3): sim.kernels.sampled_run, one compiled call per chunk."""
     cfg = scenario.plant
     rigid = cfg.model == 'rigid_body'
     rng = np.random.default_rng(cfg.noise_seed)
@@ -290,19 +286,6 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
             scenario.plant.initial_rate if initial_rates is None
             else np.asarray(initial_rates, dtype=float), batch + (3,))
 
-    if g.name == 'SO3' and math.prod(batch) > SCALAR_MAX_BATCH and not full_state:
-        # Monte-Carlo: metrics only, the structure-of-arrays path.
-        size = math.prod(batch)
-        start = time.perf_counter()
-        run = batched_so3.run_batch(
-            scenario, n, dt, X0.reshape(size, 3, 3), scenario.exosystem_initial,
-            rate0.reshape(size, 3) if rigid else None, delta0.reshape(size, m), w_of_t,
-            record_every, False, has_model, progress)
-        wall = time.perf_counter() - start
-        T = len(run.t)
-        metrics = {key: None if v is None else v.reshape((T,) + batch)
-                   for key, v in run.metrics.items()}
-        return Trajectory(run.t, {}, metrics, 'continuous', dt, wall, n)
     if g.name == 'SO3':
         size = math.prod(batch)
         run = _continuous_so3(scenario, n, dt, X0.reshape(size, 3, 3),
@@ -326,18 +309,24 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
         states = {k: np.ascontiguousarray(v) for k, v in states.items()}
         return Trajectory(t, states, metrics, 'continuous', dt, wall, n,
                           compile_time_s=compile_s)
-    # Other groups (kinematic plants): the generic numpy RKMK4 of the Theorem 1 loop.
-    X, X_d, delta, t, wall = _generic_continuous(scenario, n, dt, X0, X_d0, delta0, w_of_t,
-                                                 record_every, progress,
-                                                 time.perf_counter())
+    compile_s = 0.0
+    if g.name == 'SE2':
+        # The compiled Theorem 1 loop on SE(2) (sim.se2_kernels).
+        X, X_d, delta, t, wall, compile_s = se2_kernels.simulate_se2(
+            scenario, n, dt, X0, X_d0, delta0, w_of_t, record_every)
+    else:
+        # Other groups (kinematic plants): the generic numpy RKMK4 of the Theorem 1 loop.
+        X, X_d, delta, t, wall = _generic_continuous(scenario, n, dt, X0, X_d0, delta0,
+                                                     w_of_t, record_every, progress,
+                                                     time.perf_counter())
     w = np.stack([w_of_t(ti) for ti in t])
     w_b = w.reshape(w.shape[:1] + (1,) * len(batch) + w.shape[1:])
     metrics = {'attitude_error': attitude_error(scenario, X, X_d), 'rate_error': None,
                'internal_model_error': _metric_norm(w_b - delta) if has_model else None}
     if not full_state:
-        return Trajectory(t, {}, metrics, 'continuous', dt, wall, n)
+        return Trajectory(t, {}, metrics, 'continuous', dt, wall, n, compile_time_s=compile_s)
     return Trajectory(t, {'X': X, 'X_d': X_d, 'w': w, 'delta': delta}, metrics,
-                      'continuous', dt, wall, n)
+                      'continuous', dt, wall, n, compile_time_s=compile_s)
 
 
 def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
@@ -356,6 +345,7 @@ def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
     N, m = X0.shape[0], delta0.shape[-1]
     p, refs = pack_params(reg), pack_refs(meas)
     stacked, G = model_matrices(reg.internal_model, None)
+    stacked = reg_kernels.sparse(stacked)
     J = np.ascontiguousarray(scenario.plant.inertia, dtype=float).ravel()
     J_inv = np.ascontiguousarray(np.linalg.inv(scenario.plant.inertia), dtype=float).ravel()
     y_ring = np.ascontiguousarray(meas.y_ring, dtype=float)
@@ -383,15 +373,24 @@ def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
         times = np.stack([tk, tk + 0.5 * dt, tk + dt], axis=1)
         return np.ascontiguousarray(exo_true.velocity(w_of_t.at(times)))
 
+    def stages(k0: int, k1: int, Rd: np.ndarray) -> np.ndarray:
+        # the shared reference, integrated once for the batch (sim.kernels.reference_stages)
+        vel = velocities(k0, k1)
+        ref = np.empty((k1 - k0 + 1, 4, 9))
+        kernels.reference_stages(Rd, vel[:k1 - k0], dt, ref)
+        return ref
+
     def warm() -> None:
-        kernels.continuous_chunk(*consts, velocities(0, 1), w_rec, 0, 1, n, dt, every,
-                                 Z[:1].copy(), met.copy(), states[:, :1].copy())
+        kernels.continuous_chunk(*consts, stages(0, 1, Z[0, 9:18].copy()), w_rec, 0, 1, n, dt,
+                                 every, Z[:1].copy(), met.copy(), states[:, :1].copy())
 
     compile_s = jit.timed(warm)
     start = time.perf_counter()
+    Rd = Z[0, 9:18].copy()
     for k0, k1 in _chunks(n, progress):
-        kernels.continuous_chunk(*consts, velocities(k0, k1), w_rec, k0, k1, n, dt, every, Z,
-                                 met, states)
+        ref = stages(k0, k1, Rd)
+        kernels.continuous_chunk(*consts, ref, w_rec, k0, k1, n, dt, every, Z, met, states)
+        Rd = ref[k1 - k0, 0].copy()
     wall = time.perf_counter() - start
     return t, (states if full_state else None), met, wall, compile_s
 

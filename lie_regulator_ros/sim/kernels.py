@@ -129,12 +129,12 @@ def body_directions(R: tuple, Rd: tuple, y_ring: np.ndarray, out: np.ndarray) ->
         out[i, 0], out[i, 1], out[i, 2] = v[0], v[1], v[2]
 
 
-@jit
+@jit(inline=True)
 def _tuple9(a: np.ndarray) -> tuple:
     return (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8])
 
 
-@jit
+@jit(inline=True)
 def _put(out: np.ndarray, v: tuple) -> None:
     for k in range(len(v)):
         out[k] = v[k]
@@ -158,7 +158,7 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
     Noise arrays are empty when there is none.
     """
     p, refs, stacked, G = reg.unpack(consts)
-    m = stacked.shape[1]
+    m = stacked.shape[0] - 6
     mw = w.shape[0]
     nu = y_ring.shape[0]
     y = np.empty((nu, 3))
@@ -216,24 +216,23 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
 @jit(inline=True)
 def continuous_field(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
                      y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
-                     u: tuple, R: tuple, Rd: tuple, om: tuple, delta: np.ndarray,
-                     y: np.ndarray, delta_dot: np.ndarray) -> tuple:
+                     R: tuple, Rd: tuple, om: tuple, delta: np.ndarray, y: np.ndarray,
+                     delta_dot: np.ndarray) -> tuple:
     """
-    Return (xi_R, xi_Rd, Omega') of the closed loop and write delta' into delta_dot.
+    Return (xi_R, Omega') of the closed loop and write delta' into delta_dot.
 
     The law (Proposition 3, or 2 for a kinematic plant) at the true state, continuous-time
-    internal model (stacked = [C; C S; S], G = 2 C^T); xi_Rd = R_d^T Omega_d with u =
-    Omega_d(t); rigid body: xi_R = Omega, Omega' = J^-1 (Gamma - Omega x J Omega);
-    kinematic: xi_R = Omega^c.  y: (nu, 3) scratch.
+    internal model (stacked = [C; C S; S] stored sparse, G = 2 C^T); rigid body: xi_R =
+    Omega, Omega' = J^-1 (Gamma - Omega x J Omega); kinematic: xi_R = Omega^c.  y: (nu, 3)
+    scratch.  (The reference's own velocity R_d^T Omega_d is in :func:`reference_stages`.)
     """
     body_directions(R, Rd, y_ring, y)
     D, cs = reg.model_rows(stacked, delta)
     rate = om if rigid else (0.0, 0.0, 0.0)
     command, beta, _, _, _ = reg.law(p, refs, R, y, rate, D, cs, True)
     reg.model_update(stacked, G, delta, beta, True, delta_dot)
-    xi_d = so3.apply_transpose(Rd, u)
     if not rigid:
-        return command, xi_d, (0.0, 0.0, 0.0)
+        return command, (0.0, 0.0, 0.0)
     o0, o1, o2 = om
     jo0 = j[0] * o0 + j[1] * o1 + j[2] * o2
     jo1 = j[3] * o0 + j[4] * o1 + j[5] * o2
@@ -241,66 +240,97 @@ def continuous_field(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np
     g0 = command[0] - (o1 * jo2 - o2 * jo1)
     g1 = command[1] - (o2 * jo0 - o0 * jo2)
     g2 = command[2] - (o0 * jo1 - o1 * jo0)
-    return om, xi_d, (ji[0] * g0 + ji[1] * g1 + ji[2] * g2, ji[3] * g0 + ji[4] * g1 + ji[5] * g2,
-                      ji[6] * g0 + ji[7] * g1 + ji[8] * g2)
+    return om, (ji[0] * g0 + ji[1] * g1 + ji[2] * g2, ji[3] * g0 + ji[4] * g1 + ji[5] * g2,
+                ji[6] * g0 + ji[7] * g1 + ji[8] * g2)
+
+
+@jit
+def reference_stages(Rd0: np.ndarray, vel: np.ndarray, h: float, out: np.ndarray) -> None:
+    """
+    Integrate the exosystem's X_d' = hat(Omega_d) X_d by RKMK4, keeping its stage values.
+
+    The R_d part of the closed loop's RKMK4 scheme (:func:`rkmk4_step`), the same for every
+    trajectory of a batch (R_d(0) and Omega_d(t) are shared), so it is computed once:
+    out[k, s] (s = 0 .. 3) is R_d at the four stages of step k, out[K, 0] R_d after the
+    last of the K = len(vel) steps; vel (K, 3, 3) is Omega_d at t_k, t_k + h/2, t_k + h.
+    """
+    Rd = _tuple9(Rd0)
+    hh, hs = 0.5 * h, h / 6.0
+    for k in range(vel.shape[0]):
+        u1 = (vel[k, 0, 0], vel[k, 0, 1], vel[k, 0, 2])
+        u2 = (vel[k, 1, 0], vel[k, 1, 1], vel[k, 1, 2])
+        u3 = (vel[k, 2, 0], vel[k, 2, 1], vel[k, 2, 2])
+        b1 = so3.apply_transpose(Rd, u1)            # xi_d = R_d^T Omega_d
+        tb = so3.scale(hh, b1)
+        Rd2 = so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2]))
+        db2 = so3.dexpinv(tb, so3.apply_transpose(Rd2, u2))
+        tb = so3.scale(hh, db2)
+        Rd3 = so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2]))
+        db3 = so3.dexpinv(tb, so3.apply_transpose(Rd3, u2))
+        tb = so3.scale(h, db3)
+        Rd4 = so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2]))
+        db4 = so3.dexpinv(tb, so3.apply_transpose(Rd4, u3))
+        thb = so3.rk4_combine(hs, b1, db2, db3, db4)
+        _put(out[k, 0], Rd)
+        _put(out[k, 1], Rd2)
+        _put(out[k, 2], Rd3)
+        _put(out[k, 3], Rd4)
+        Rd = so3.mul(Rd, so3.exp(thb[0], thb[1], thb[2]))
+    _put(out[vel.shape[0], 0], Rd)
 
 
 @jit
 def rkmk4_step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
-               y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool, vel: np.ndarray,
-               z: np.ndarray, h: float, y: np.ndarray, work: np.ndarray) -> None:
+               y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
+               ref: np.ndarray, ref_next: np.ndarray, z: np.ndarray, h: float, y: np.ndarray,
+               work: np.ndarray) -> None:
     """
     Advance one trajectory z = (R, R_d, Omega, delta) by one RKMK4 step of size h.
 
     The RK4 tableau in the algebra with the left-trivialised dexp^-1 of :mod:`..lie.kernels`
-    (the scheme of :func:`.integrators.so3_rkmk4_step`), the update X exp(theta); vel (3, 3):
-    Omega_d at t, t + h/2, t + h.  work: (5, m) scratch (four stage slopes and a stage delta).
+    (the scheme of :func:`.integrators.so3_rkmk4_step`), the update X exp(theta); the
+    reference's stage values ref (4, 9) and next value ref_next (9,) come from
+    :func:`reference_stages`.  work: (5, m) scratch (four stage slopes and a stage delta).
     """
     m = z.shape[0] - 21
-    R, Rd = _tuple9(z[0:9]), _tuple9(z[9:18])
+    R = _tuple9(z[0:9])
     om = (z[18], z[19], z[20])
     delta = z[21:]
     l1, l2, l3, l4, ds = work[0], work[1], work[2], work[3], work[4]
     hh = 0.5 * h
-    u1 = (vel[0, 0], vel[0, 1], vel[0, 2])
-    u2 = (vel[1, 0], vel[1, 1], vel[1, 2])
-    u3 = (vel[2, 0], vel[2, 1], vel[2, 2])
-    a1, b1, k1 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, u1, R, Rd, om,
-                                  delta, y, l1)
-    ta, tb = so3.scale(hh, a1), so3.scale(hh, b1)
+    a1, k1 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, R,
+                              _tuple9(ref[0]), om, delta, y, l1)
+    ta = so3.scale(hh, a1)
     for i in range(m):
         ds[i] = delta[i] + hh * l1[i]
-    a2, b2, k2 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, u2,
-                                  so3.mul(R, so3.exp(ta[0], ta[1], ta[2])),
-                                  so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2])),
-                                  so3.axpy(om, hh, k1), ds, y, l2)
-    da2, db2 = so3.dexpinv(ta, a2), so3.dexpinv(tb, b2)
-    ta, tb = so3.scale(hh, da2), so3.scale(hh, db2)
+    a2, k2 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
+                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), _tuple9(ref[1]),
+                              so3.axpy(om, hh, k1), ds, y, l2)
+    da2 = so3.dexpinv(ta, a2)
+    ta = so3.scale(hh, da2)
     for i in range(m):
         ds[i] = delta[i] + hh * l2[i]
-    a3, b3, k3 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, u2,
-                                  so3.mul(R, so3.exp(ta[0], ta[1], ta[2])),
-                                  so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2])),
-                                  so3.axpy(om, hh, k2), ds, y, l3)
-    da3, db3 = so3.dexpinv(ta, a3), so3.dexpinv(tb, b3)
-    ta, tb = so3.scale(h, da3), so3.scale(h, db3)
+    a3, k3 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
+                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), _tuple9(ref[2]),
+                              so3.axpy(om, hh, k2), ds, y, l3)
+    da3 = so3.dexpinv(ta, a3)
+    ta = so3.scale(h, da3)
     for i in range(m):
         ds[i] = delta[i] + h * l3[i]
-    a4, b4, k4 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, u3,
-                                  so3.mul(R, so3.exp(ta[0], ta[1], ta[2])),
-                                  so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2])),
-                                  so3.axpy(om, h, k3), ds, y, l4)
-    da4, db4 = so3.dexpinv(ta, a4), so3.dexpinv(tb, b4)
+    a4, k4 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
+                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), _tuple9(ref[3]),
+                              so3.axpy(om, h, k3), ds, y, l4)
+    da4 = so3.dexpinv(ta, a4)
     hs = h / 6.0
     tha = so3.rk4_combine(hs, a1, da2, da3, da4)
-    thb = so3.rk4_combine(hs, b1, db2, db3, db4)
     if rigid:
         inc = so3.rk4_combine(hs, k1, k2, k3, k4)
         z[18], z[19], z[20] = om[0] + inc[0], om[1] + inc[1], om[2] + inc[2]
     for i in range(m):
         delta[i] = delta[i] + hs * (l1[i] + 2.0 * (l2[i] + l3[i]) + l4[i])
     _put(z[0:9], so3.mul(R, so3.exp(tha[0], tha[1], tha[2])))
-    _put(z[9:18], so3.mul(Rd, so3.exp(thb[0], thb[1], thb[2])))
+    for i in range(9):
+        z[9 + i] = ref_next[i]
 
 
 @jit
@@ -337,13 +367,14 @@ def metrics(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, y_ring: np.nda
 @jit(parallel=True)
 def continuous_chunk(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
                      y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
-                     xr_inv: np.ndarray, vel: np.ndarray, w_rec: np.ndarray, k0: int, k1: int,
+                     xr_inv: np.ndarray, ref: np.ndarray, w_rec: np.ndarray, k0: int, k1: int,
                      n: int, dt: float, every: int, Z: np.ndarray, met: np.ndarray,
                      states: np.ndarray) -> None:
     """
     Advance N trajectories Z (N, 21 + m) from step k0 to k1 of n, in parallel, recording.
 
-    vel (k1 - k0, 3, 3): Omega_d at the stage times of each step; w_rec (T, m) the exosystem
+    ref (k1 - k0 + 1, 4, 9): the shared reference's stage values (:func:`reference_stages`
+    from the R_d of step k0); w_rec (T, m) the exosystem
     state at the recorded instants (k % every == 0 and k = n); met (T, N, 3) receives the
     metrics of :func:`metrics` there and states (T, N, 21 + m), if not empty, the states.
     """
@@ -362,4 +393,5 @@ def continuous_chunk(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np
                     states[row, b, :] = z
             if k == k1:
                 break
-            rkmk4_step(p, refs, stacked, G, y_ring, j, ji, rigid, vel[k - k0], z, dt, y, work)
+            rkmk4_step(p, refs, stacked, G, y_ring, j, ji, rigid, ref[k - k0],
+                       ref[k - k0 + 1, 0], z, dt, y, work)

@@ -1,4 +1,4 @@
-"""The batched structure-of-arrays SO(3) path equals the single-trajectory float path."""
+"""A batch of SO(3) trajectories (compiled, in parallel) equals each trajectory run alone."""
 
 from pathlib import Path
 
@@ -7,14 +7,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from lie_regulator_ros.config import load_scenario, scenario_with
-from lie_regulator_ros.sim import batched_so3
-from lie_regulator_ros.sim.closed_loop import _ExactExosystemState, SCALAR_MAX_BATCH, simulate
+from lie_regulator_ros.sim import closed_loop
+from lie_regulator_ros.sim.closed_loop import simulate
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
 SCENARIOS = ['paper_so3_backstepping', 'paper_so3_uncertain_inertia', 'paper_so3_kinematic']
 METRICS = ('attitude_error', 'rate_error', 'internal_model_error')
-#: Batches larger than SCALAR_MAX_BATCH take the structure-of-arrays path.
-N = SCALAR_MAX_BATCH + 2
+#: Batch size of the tests (the parallel loop splits it between the threads).
+N = 6
 
 
 def _scenario(name: str, **regulator):
@@ -87,21 +87,21 @@ def test_batched_states_equal_single_trajectories(name):
                                            rtol=0.0, atol=1e-12, err_msg=key)
 
 
-def test_blocks_printed_law_and_inputs_untouched():
-    """Blocks change only round-off (BLAS kernels); the printed law; inputs not written."""
+def test_chunks_printed_law_and_inputs_untouched(monkeypatch):
+    """Chunking the steps changes nothing; the printed law; the inputs are not written."""
     scenario = _scenario('paper_so3_backstepping', law='printed')
     R0, rates, deltas = _starts(scenario, 7, seed=2)
     copies = [a.copy() for a in (R0, rates, deltas)]
-    w_of_t = _ExactExosystemState(scenario.exosystem.S, scenario.exosystem.w0)
 
-    def run(max_block):
-        return batched_so3.run_batch(scenario, 30, 0.01, R0, scenario.exosystem_initial,
-                                     rates, deltas, w_of_t, 3, False, True,
-                                     max_block=max_block)
+    def run():
+        return _single(scenario, R0, rates, deltas, duration=0.3, dt=0.01, record_every=3,
+                       full_state=False)
 
-    whole, split = run(7), run(3)
+    whole = run()
+    monkeypatch.setattr(closed_loop, 'CHUNK_STEPS', 7)
+    split = run()
     for key in METRICS:
-        np.testing.assert_allclose(whole.metrics[key], split.metrics[key], atol=1e-14)
+        np.testing.assert_array_equal(whole.metrics[key], split.metrics[key])
     for a, b in zip((R0, rates, deltas), copies):
         np.testing.assert_array_equal(a, b)
     one = _single(scenario, R0[4], rates[4], deltas[4], duration=0.3, dt=0.01,
@@ -131,12 +131,10 @@ def test_large_rotation_steps_and_progress():
 @pytest.mark.parametrize('name', ['paper_so3_backstepping', 'paper_so3_kinematic'])
 @pytest.mark.parametrize('variant', ['constant_term', 'constant', 'none'])
 def test_internal_model_variants(name, variant):
-    """Harmonic model with a constant term (row-operation path) and S = 0 models (dense)."""
+    """Harmonic model with a constant term and S = 0 models (other sparsity patterns)."""
     scenario = _scenario(name)
     if variant == 'constant_term':
         scenario = scenario_with(scenario, '/**', include_constant=True)
-        assert batched_so3._harmonic_pairs(scenario.regulator.internal_model.S,
-                                           scenario.regulator.internal_model.C) is not None
     else:
         scenario = scenario_with(scenario, 'regulator', internal_model=variant)
     R0, rates, deltas = _starts(scenario, N, seed=4)
@@ -152,22 +150,9 @@ def test_internal_model_variants(name, variant):
                                            rtol=0.0, atol=1e-12, err_msg=key)
 
 
-def test_harmonic_layout_detection():
-    """Only the exact harmonic layout takes the row-operation path."""
-    exo = _scenario('paper_so3_backstepping').regulator.internal_model
-    f = batched_so3._harmonic_pairs(exo.S, exo.C)
-    np.testing.assert_array_equal(f[:, :, 0], [[1.0] * 3, [5.0] * 3, [7.0] * 3])
-    C = exo.C.copy()
-    C[0, 1] = 0.5                                      # reads a sine component too
-    assert batched_so3._harmonic_pairs(exo.S, C) is None
-    S = exo.S.copy()
-    S[0, 3], S[3, 0] = 0.1, -0.1                       # couples two pairs
-    assert batched_so3._harmonic_pairs(S, exo.C) is None
-
-
 @pytest.mark.parametrize('full_state', [True, False])
-def test_small_batches_take_the_float_path_with_the_same_result(full_state):
-    """Up to SCALAR_MAX_BATCH trajectories: one float run each, same shapes and values."""
+def test_batch_size_does_not_change_a_trajectory(full_state):
+    """Two trajectories alone or among six: same shapes and values."""
     scenario = _scenario('paper_so3_backstepping')
     R0, rates, deltas = _starts(scenario, N, seed=9)
     big = _single(scenario, R0, rates, deltas, duration=0.3, dt=0.01, record_every=4,
