@@ -216,29 +216,12 @@ def coning_increment(a: tuple, b: tuple, dt: float, coning: bool) -> tuple:
 
 
 @jit
-def _read9(a: np.ndarray, i: int) -> tuple:
-    return (a[i], a[i + 1], a[i + 2], a[i + 3], a[i + 4], a[i + 5], a[i + 6], a[i + 7],
-            a[i + 8])
-
-
-@jit
-def _read3(a: np.ndarray, i: int) -> tuple:
-    return (a[i], a[i + 1], a[i + 2])
-
-
-@jit
-def _write(out: np.ndarray, i: int, v: tuple) -> None:
-    for k in range(len(v)):
-        out[i + k] = v[k]
-
-
-@jit
 def propagate(p: np.ndarray, m: int, state: np.ndarray, rate: tuple, dt: float) -> tuple:
     """Gyro attitude estimate R_k = R_{k-1} exp(increment) (module regulator, item 1)."""
-    R = _read9(state, m)
+    R = so3.read9(state, m)
     if state[m + 16] == 0.0:
         return R
-    inc = coning_increment(_read3(state, m + 9), rate, dt, p[CONING] != 0.0)
+    inc = coning_increment(so3.read3(state, m + 9), rate, dt, p[CONING] != 0.0)
     return so3.mul(R, so3.exp(inc[0], inc[1], inc[2]))
 
 
@@ -252,19 +235,19 @@ def hold(p: np.ndarray, stacked: np.ndarray, state: np.ndarray, rate: np.ndarray
     last command is forgotten (no extrapolation across a hold).
     """
     m = stacked.shape[0] - 6
-    r = _read3(rate, 0)
+    r = so3.read3(rate, 0)
     valid = math.isfinite(r[0]) and math.isfinite(r[1]) and math.isfinite(r[2])
     if not valid:
-        r = _read3(state, m + 9)
+        r = so3.read3(state, m + 9)
     has_rate = valid or state[m + 16] != 0.0
     if has_rate:
         R = propagate(p, m, state, r, dt)
     else:
-        R = _read9(state, m)
+        R = so3.read9(state, m)
     model_update(stacked, stacked, state[:m], (0.0, 0.0, 0.0), False, out)
-    _write(out, m, R)
-    _write(out, m + 9, r)
-    _write(out, m + 12, (0.0, 0.0, 0.0))
+    so3.write(out, m, R)
+    so3.write(out, m + 9, r)
+    so3.write(out, m + 12, (0.0, 0.0, 0.0))
     out[m + 15] = state[m + 15] + 1.0
     out[m + 16] = 1.0 if has_rate else 0.0
     out[m + 17] = 0.0
@@ -360,14 +343,14 @@ def step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
     non-finite law output takes :func:`hold`.  Returns False when it held.
     """
     m = stacked.shape[0] - 6
-    om = _read3(rate, 0)
+    om = so3.read3(rate, 0)
     if attitude.shape[0] == 9:
-        R = _read9(attitude, 0)
+        R = so3.read9(attitude, 0)
     else:
         R = propagate(p, m, state, om, dt)
     feedforward = feed.shape[0] == 6
     if feedforward:
-        D, cs = _read3(feed, 0), _read3(feed, 3)
+        D, cs = so3.read3(feed, 0), so3.read3(feed, 3)
     else:
         D, cs = model_rows(stacked, state[:m])
     command, beta, omega_c, rate_error, cost = law(p, refs, R, y, om, D, cs, not feedforward)
@@ -381,17 +364,17 @@ def step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
     else:
         model_update(stacked, G, state[:m], beta, not (saturated and p[ANTI_WINDUP] != 0.0),
                      out)
-    _write(out, m, R)
-    _write(out, m + 9, om)
-    _write(out, m + 12, command)
+    so3.write(out, m, R)
+    so3.write(out, m + 9, om)
+    so3.write(out, m + 12, command)
     out[m + 15] = state[m + 15] + 1.0
     out[m + 16] = 1.0
     out[m + 17] = 1.0
     n = m + 18
-    _write(out, n + CMD, sent)
+    so3.write(out, n + CMD, sent)
     out[n + COST] = cost
-    _write(out, n + RATE_ERR, rate_error)
-    _write(out, n + OMEGA_C, omega_c)
+    so3.write(out, n + RATE_ERR, rate_error)
+    so3.write(out, n + OMEGA_C, omega_c)
     out[n + SATURATED] = 1.0 if saturated else 0.0
     out[n + HELD] = 0.0
     return True

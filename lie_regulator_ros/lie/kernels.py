@@ -12,6 +12,8 @@ each against the reference at random points (hypothesis) to 1e-12.  They are com
 
 import math
 
+import numpy as np
+
 from .jit import jit
 
 
@@ -142,3 +144,23 @@ def rk4_combine(h6: float, a: tuple, b: tuple, c: tuple, d: tuple) -> tuple:
     """Return h6 (a + 2 (b + c) + d), the RK4 weights of four stage 3-vectors."""
     return (h6 * (a[0] + 2.0 * (b[0] + c[0]) + d[0]), h6 * (a[1] + 2.0 * (b[1] + c[1]) + d[1]),
             h6 * (a[2] + 2.0 * (b[2] + c[2]) + d[2]))
+
+
+@jit(inline=True)
+def read9(a: np.ndarray, i: int) -> tuple:
+    """Return a[i:i + 9] as a 9-tuple (a rotation stored row-major in an array)."""
+    return (a[i], a[i + 1], a[i + 2], a[i + 3], a[i + 4], a[i + 5], a[i + 6], a[i + 7],
+            a[i + 8])
+
+
+@jit(inline=True)
+def read3(a: np.ndarray, i: int) -> tuple:
+    """Return a[i:i + 3] as a 3-tuple."""
+    return (a[i], a[i + 1], a[i + 2])
+
+
+@jit(inline=True)
+def write(out: np.ndarray, i: int, v: tuple) -> None:
+    """Write the tuple v into out[i:i + len(v)]."""
+    for k in range(len(v)):
+        out[i + k] = v[k]

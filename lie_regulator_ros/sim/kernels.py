@@ -129,17 +129,6 @@ def body_directions(R: tuple, Rd: tuple, y_ring: np.ndarray, out: np.ndarray) ->
         out[i, 0], out[i, 1], out[i, 2] = v[0], v[1], v[2]
 
 
-@jit(inline=True)
-def _tuple9(a: np.ndarray) -> tuple:
-    return (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8])
-
-
-@jit(inline=True)
-def _put(out: np.ndarray, v: tuple) -> None:
-    for k in range(len(v)):
-        out[k] = v[k]
-
-
 @jit
 def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarray,
                 w: np.ndarray, ref_stacked: np.ndarray, y_ring: np.ndarray, j: np.ndarray,
@@ -167,9 +156,9 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
     out = np.empty(L + reg.INFO_SIZE)
     no_array = np.empty(0)
     w_next = np.empty(mw)
-    R = _tuple9(ps[0:9])
+    R = so3.read9(ps, 0)
     om = (ps[9], ps[10], ps[11])
-    Rd = _tuple9(rd)
+    Rd = so3.read9(rd, 0)
     last = k1 if k1 < n else n + 1
     for k in range(k0, last):
         body_directions(R, Rd, y_ring, y)
@@ -186,13 +175,13 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
         if k % every == 0 or k == n:
             r = rec[k // every if k % every == 0 else n // every + 1]
             r[0] = k * dt
-            _put(r[1:10], R)
-            _put(r[10:19], Rd)
-            _put(r[19:22], om)
+            so3.write(r, 1, R)
+            so3.write(r, 10, Rd)
+            so3.write(r, 19, om)
             r[22:22 + m] = gs[:m]
             r[22 + m:22 + m + mw] = w
             o = 22 + m + mw
-            _put(r[o:o + 3], cmd)
+            so3.write(r, o, cmd)
             if p[reg.BACKSTEPPING] != 0.0 and out[L + reg.HELD] == 0.0:
                 r[o + 3:o + 6] = out[L + reg.OMEGA_C:L + reg.OMEGA_C + 3]
             else:
@@ -208,9 +197,9 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
             om = cmd
         Rd = reference_step(Rd, w, ref_stacked, dt, 1, w_next)
         w[:] = w_next
-    _put(ps[0:9], R)
-    _put(ps[9:12], om)
-    _put(rd, Rd)
+    so3.write(ps, 0, R)
+    so3.write(ps, 9, om)
+    so3.write(rd, 0, Rd)
 
 
 @jit(inline=True)
@@ -254,7 +243,7 @@ def reference_stages(Rd0: np.ndarray, vel: np.ndarray, h: float, out: np.ndarray
     out[k, s] (s = 0 .. 3) is R_d at the four stages of step k, out[K, 0] R_d after the
     last of the K = len(vel) steps; vel (K, 3, 3) is Omega_d at t_k, t_k + h/2, t_k + h.
     """
-    Rd = _tuple9(Rd0)
+    Rd = so3.read9(Rd0, 0)
     hh, hs = 0.5 * h, h / 6.0
     for k in range(vel.shape[0]):
         u1 = (vel[k, 0, 0], vel[k, 0, 1], vel[k, 0, 2])
@@ -271,12 +260,12 @@ def reference_stages(Rd0: np.ndarray, vel: np.ndarray, h: float, out: np.ndarray
         Rd4 = so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2]))
         db4 = so3.dexpinv(tb, so3.apply_transpose(Rd4, u3))
         thb = so3.rk4_combine(hs, b1, db2, db3, db4)
-        _put(out[k, 0], Rd)
-        _put(out[k, 1], Rd2)
-        _put(out[k, 2], Rd3)
-        _put(out[k, 3], Rd4)
+        so3.write(out[k, 0], 0, Rd)
+        so3.write(out[k, 1], 0, Rd2)
+        so3.write(out[k, 2], 0, Rd3)
+        so3.write(out[k, 3], 0, Rd4)
         Rd = so3.mul(Rd, so3.exp(thb[0], thb[1], thb[2]))
-    _put(out[vel.shape[0], 0], Rd)
+    so3.write(out[vel.shape[0], 0], 0, Rd)
 
 
 @jit
@@ -293,32 +282,32 @@ def rkmk4_step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarr
     :func:`reference_stages`.  work: (5, m) scratch (four stage slopes and a stage delta).
     """
     m = z.shape[0] - 21
-    R = _tuple9(z[0:9])
+    R = so3.read9(z, 0)
     om = (z[18], z[19], z[20])
     delta = z[21:]
     l1, l2, l3, l4, ds = work[0], work[1], work[2], work[3], work[4]
     hh = 0.5 * h
     a1, k1 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, R,
-                              _tuple9(ref[0]), om, delta, y, l1)
+                              so3.read9(ref[0], 0), om, delta, y, l1)
     ta = so3.scale(hh, a1)
     for i in range(m):
         ds[i] = delta[i] + hh * l1[i]
     a2, k2 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
-                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), _tuple9(ref[1]),
+                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), so3.read9(ref[1], 0),
                               so3.axpy(om, hh, k1), ds, y, l2)
     da2 = so3.dexpinv(ta, a2)
     ta = so3.scale(hh, da2)
     for i in range(m):
         ds[i] = delta[i] + hh * l2[i]
     a3, k3 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
-                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), _tuple9(ref[2]),
+                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), so3.read9(ref[2], 0),
                               so3.axpy(om, hh, k2), ds, y, l3)
     da3 = so3.dexpinv(ta, a3)
     ta = so3.scale(h, da3)
     for i in range(m):
         ds[i] = delta[i] + h * l3[i]
     a4, k4 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
-                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), _tuple9(ref[3]),
+                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), so3.read9(ref[3], 0),
                               so3.axpy(om, h, k3), ds, y, l4)
     da4 = so3.dexpinv(ta, a4)
     hs = h / 6.0
@@ -328,7 +317,7 @@ def rkmk4_step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarr
         z[18], z[19], z[20] = om[0] + inc[0], om[1] + inc[1], om[2] + inc[2]
     for i in range(m):
         delta[i] = delta[i] + hs * (l1[i] + 2.0 * (l2[i] + l3[i]) + l4[i])
-    _put(z[0:9], so3.mul(R, so3.exp(tha[0], tha[1], tha[2])))
+    so3.write(z, 0, so3.mul(R, so3.exp(tha[0], tha[1], tha[2])))
     for i in range(9):
         z[9 + i] = ref_next[i]
 
@@ -343,9 +332,9 @@ def metrics(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, y_ring: np.nda
     R_e = R^T R_d X_r^-1; Omega^c = R^T C delta + k_p/2 sigma (NaN for a kinematic plant);
     w: the exosystem's state at that instant.
     """
-    R, Rd = _tuple9(z[0:9]), _tuple9(z[9:18])
+    R, Rd = so3.read9(z, 0), so3.read9(z, 9)
     E = so3.mul(so3.mul((R[0], R[3], R[6], R[1], R[4], R[7], R[2], R[5], R[8]), Rd),
-                _tuple9(xr_inv))
+                so3.read9(xr_inv, 0))
     att = 3.0 - (E[0] + E[4] + E[8])
     m = z.shape[0] - 21
     delta = z[21:]

@@ -35,17 +35,6 @@ _SIXTH = 1.0 / 6.0
 _VELOCITY_CHUNK = 4096
 
 
-@jit
-def _tuple9(a: np.ndarray) -> tuple:
-    return (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8])
-
-
-@jit
-def _put(out: np.ndarray, v: tuple) -> None:
-    for k in range(len(v)):
-        out[k] = v[k]
-
-
 @jit(inline=True)
 def field(X: tuple, Xd: tuple, om_d: tuple, delta: np.ndarray, y_ring: np.ndarray,
           y_ref: np.ndarray, weights: np.ndarray, S: np.ndarray, C: np.ndarray, k_p: float,
@@ -142,21 +131,21 @@ def continuous_run(x: np.ndarray, xd: np.ndarray, delta: np.ndarray, vel: np.nda
     m = delta.shape[0]
     y = np.empty((y_ring.shape[0], 3))
     work = np.empty((5, m))
-    X = _tuple9(x)
-    Xd = _tuple9(xd)
+    X = vec3.read9(x, 0)
+    Xd = vec3.read9(xd, 0)
     for k in range(n + 1):
         if k % every == 0 or k == n:
             row = k // every if k % every == 0 else n // every + 1
-            _put(rec_x[row], X)
-            _put(rec_xd[row], Xd)
+            vec3.write(rec_x[row], 0, X)
+            vec3.write(rec_xd[row], 0, Xd)
             for i in range(m):
                 rec_delta[row, i] = delta[i]
         if k == n:
             break
         X, Xd = rkmk4_step(X, Xd, delta, vel[k], h, y_ring, y_ref, weights, S, C, k_p, k_i,
                            y, work)
-    _put(x, X)
-    _put(xd, Xd)
+    vec3.write(x, 0, X)
+    vec3.write(xd, 0, Xd)
 
 
 def stage_velocities(scenario: Scenario, w_of_t, k0: int, k1: int, dt: float) -> np.ndarray:
