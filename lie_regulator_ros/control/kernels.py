@@ -302,9 +302,23 @@ def pack(params: np.ndarray, refs: np.ndarray, stacked: np.ndarray,
     return out
 
 
+_NO_ARRAY = np.zeros(0)
+
+
 @jit
 def node_step(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np.ndarray,
-              dt: float, attitude: np.ndarray, feed: np.ndarray, out: np.ndarray) -> int:
+              dt: float, out: np.ndarray) -> int:
+    """
+    :func:`node_step_ext` without a measured attitude or feedforward: the node's call.
+
+    Six arguments: numba's dispatch costs ~60 ns per argument, the largest part of a step.
+    """
+    return node_step_ext(consts, state, y, rate, dt, _NO_ARRAY, _NO_ARRAY, out)
+
+
+@jit
+def node_step_ext(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np.ndarray,
+                  dt: float, attitude: np.ndarray, feed: np.ndarray, out: np.ndarray) -> int:
     """
     :func:`step` with its constants in one array (:func:`pack`): fewer arguments to pass.
 

@@ -489,7 +489,8 @@ class SampledRegulator:
         out_len, info_off, cmd_end = self._out_len, self._info_off, self._cmd_end
         backstepping, numpy_step, attitude_arg = (self._backstepping, self._numpy_step,
                                                   self._attitude_arg)
-        node_step, empty, ndarray, asarray = kernels.node_step, np.empty, np.ndarray, np.asarray
+        node_step, node_step_ext = kernels.node_step, kernels.node_step_ext
+        empty, ndarray, asarray = np.empty, np.ndarray, np.asarray
         f8, no_array = _F8, _EMPTY
         new_state = functools.partial(_new, RegulatorState)
         new_info = functools.partial(_new, StepInfo)
@@ -509,9 +510,12 @@ class SampledRegulator:
             if consts is None:
                 consts = consts_for(dt)
             out = empty(out_len)
-            if node_step(consts, state._buf, y, rate, dt,
-                         no_array if attitude is None else attitude_arg(attitude),
-                         no_array, out) < 0:
+            if attitude is None:
+                ok = node_step(consts, state._buf, y, rate, dt, out)
+            else:
+                ok = node_step_ext(consts, state._buf, y, rate, dt, attitude_arg(attitude),
+                                   no_array, out)
+            if ok < 0:
                 return numpy_step(state, y, rate, dt, attitude)
             new = new_state()
             new._buf = out
@@ -623,8 +627,8 @@ class SampledRegulator:
                 and att is not None):
             out = np.empty(self._out_len)
             consts = self.kernel_constants(float(dt))
-            if kernels.node_step(consts, state._buf, y_a, rate_a, float(dt), att, feed,
-                                 out) >= 0:
+            if kernels.node_step_ext(consts, state._buf, y_a, rate_a, float(dt), att, feed,
+                                     out) >= 0:
                 return _compiled_result(out, self._layout, self._backstepping)
         cfg = self.config
         X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude

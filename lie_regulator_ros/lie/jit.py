@@ -2,8 +2,8 @@
 The one compiler of the per-sample kernels: numba, cached on disk, with a Python fallback.
 
 Every scalar kernel of the package (:mod:`.kernels`, ``control.kernels``, ``sim.kernels``)
-is decorated with :func:`jit`, i.e. ``numba.njit(cache=True, nogil=True,
-error_model='numpy')`` without fastmath, so the compiled code rounds like the Python
+is decorated with :func:`jit`, i.e. ``numba.njit(cache=True, error_model='numpy')``
+without fastmath, so the compiled code rounds like the Python
 source it is compiled from.
 
 * **Fallback.** ``NUMBA_DISABLE_JIT=1`` (numba's own switch) makes every kernel plain
@@ -38,16 +38,19 @@ _STAMP = 'lie_regulator_kernels.stamp'
 ENABLED = not numba.config.DISABLE_JIT
 
 
-def jit(fn: Callable = None, *, parallel: bool = False, inline: bool = False) -> Callable:
+def jit(fn: Callable = None, *, parallel: bool = False, inline: bool = False,
+        nogil: bool = False) -> Callable:
     """
     Compile `fn` with numba (cached, no fastmath; parallel=True for prange loops).
 
     inline=True inlines the function into its compiled callers at numba's IR level
     (``inline='always'``): no call, and no reference counting of the arrays passed, in the
-    innermost loops.
+    innermost loops.  nogil=True releases the GIL during the call: for the whole-trajectory
+    kernels (other Python threads run meanwhile); the per-sample ones keep it (releasing and
+    taking it back would be a tenth of a regulator step).
     """
     def wrap(f: Callable) -> Callable:
-        return numba.njit(cache=True, nogil=True, error_model='numpy', parallel=parallel,
+        return numba.njit(cache=True, nogil=nogil, error_model='numpy', parallel=parallel,
                           inline='always' if inline else 'never')(f)
     return wrap if fn is None else wrap(fn)
 

@@ -129,7 +129,7 @@ def body_directions(R: tuple, Rd: tuple, y_ring: np.ndarray, out: np.ndarray) ->
         out[i, 0], out[i, 1], out[i, 2] = v[0], v[1], v[2]
 
 
-@jit
+@jit(nogil=True)
 def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarray,
                 w: np.ndarray, ref_stacked: np.ndarray, y_ring: np.ndarray, j: np.ndarray,
                 ji: np.ndarray, rigid: bool, substeps: int, k0: int, k1: int, n: int,
@@ -233,7 +233,7 @@ def continuous_field(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np
                 ji[6] * g0 + ji[7] * g1 + ji[8] * g2)
 
 
-@jit
+@jit(nogil=True)
 def reference_stages(Rd0: np.ndarray, vel: np.ndarray, h: float, out: np.ndarray) -> None:
     """
     Integrate the exosystem's X_d' = hat(Omega_d) X_d by RKMK4, keeping its stage values.
@@ -353,7 +353,7 @@ def metrics(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, y_ring: np.nda
     return att, rerr, math.sqrt(acc)
 
 
-@jit(parallel=True)
+@jit(parallel=True, nogil=True)
 def continuous_chunk(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
                      y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
                      xr_inv: np.ndarray, ref: np.ndarray, w_rec: np.ndarray, k0: int, k1: int,

@@ -112,7 +112,7 @@ def rkmk4_step(X: tuple, Xd: tuple, delta: np.ndarray, vel: np.ndarray, h: float
             se2.mul(Xd, se2.exp(thb[0], thb[1], thb[2])))
 
 
-@jit
+@jit(nogil=True)
 def continuous_run(x: np.ndarray, xd: np.ndarray, delta: np.ndarray, vel: np.ndarray,
                    h: float, n: int, every: int, y_ring: np.ndarray, y_ref: np.ndarray,
                    weights: np.ndarray, S: np.ndarray, C: np.ndarray, k_p: float,
