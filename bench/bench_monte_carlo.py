@@ -2,7 +2,10 @@
 Benchmark 3: Monte-Carlo throughput, batched continuous run against a loop of single runs.
 
 Package: ``simulate(scenario, mode='continuous', initial_poses=(N, 3, 3), full_state=False)``
-(one batched RKMK4 run; the metrics are kept, the states are not).  Baseline: a Python loop
+(one compiled RKMK4 run over the batch, parallel over the trajectories on every core; the
+metrics are kept, the states are not).  Judged (issue 14): at N = 10 000 at least
+THROUGHPUT_TARGET trajectory-steps/s of the loop's own wall time (``wall_time_s``; the
+one-time compile or cache load is ``compile_time_s``, reported).  Baseline: a Python loop
 over the same N initial attitudes, one ``simulate(..., initial_poses=(3, 3))`` per
 trajectory, with ``full_state=True`` (for a single trajectory this is the faster option: its
 metrics are computed once, vectorised, at the end; both options are probed and reported).
@@ -28,7 +31,8 @@ from lie_regulator_ros.sim.closed_loop import simulate
 
 NAME = 'monte_carlo'
 SIZES = (1, 100, 10_000)
-RATIO_TARGET = 100.0
+#: Trajectory-steps/s at N = 10 000 on this 2-core machine (issue 14).
+THROUGHPUT_TARGET = 3.2e6
 SEED = 3
 METRICS = ('attitude_error', 'rate_error', 'internal_model_error')
 
@@ -58,9 +62,11 @@ def child(n: int, duration: float, dt: float, check: int) -> dict:
     t0 = time.perf_counter()
     traj = simulate(scenario, duration=duration, dt=dt, mode='continuous',
                     initial_poses=poses, full_state=False)
-    wall = time.perf_counter() - t0
+    call = time.perf_counter() - t0
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {'n': n, 'duration': duration, 'dt': dt, 'steps': traj.steps, 'wall_s': wall,
+    return {'n': n, 'duration': duration, 'dt': dt, 'steps': traj.steps,
+            'wall_s': traj.wall_time_s, 'compile_time_s': traj.compile_time_s,
+            'call_s': call,
             'maxrss_before_kib': rss0, 'maxrss_peak_kib': rss1,
             'final_metrics': [_final_metrics(traj, i) for i in range(min(check, n))]}
 
@@ -148,28 +154,28 @@ def run(quick: bool) -> dict:
         rows.append(harness.row(
             f'Monte-Carlo N = {n}, {duration:g} s at dt {dt:g} s: trajectory-steps/s',
             f'{harness.fmt_rate(pkg_rate)} (batched; peak RSS {peak_mib:.0f} MiB, '
-            f'+{extra_mib:.0f} MiB over import)',
+            f'+{extra_mib:.0f} MiB over import; cache load {rec["compile_time_s"]:.2f} s)',
             f'{harness.fmt_rate(loop_rate)} (loop{"" if loop_how == "timed" else ", extrap."})',
-            ratio, f'>= {RATIO_TARGET:g}x' if target else '-',
-            (ratio >= RATIO_TARGET) if target else None,
-            package_wall_s=wall, loop_wall_s=loop_wall))
-    # Diagnostic: the same N = 10 000 run with a single BLAS thread (environment of the
-    # child only; the benchmark itself never changes the BLAS configuration).
-    diag_duration = 0.1 if quick else 0.2
-    env1 = dict(os.environ, OPENBLAS_NUM_THREADS='1')
+            ratio, f'>= {harness.fmt_rate(THROUGHPUT_TARGET)}' if target else '-',
+            (pkg_rate >= THROUGHPUT_TARGET) if target else None,
+            package_wall_s=wall, loop_wall_s=loop_wall, trajectory_steps_per_s=pkg_rate))
+    # Diagnostic: the same N = 10 000 run on one numba thread (environment of the child
+    # only): how the parallel loop scales over the machine's cores.
+    diag_duration = 0.5 if quick else 1.0
+    env1 = dict(os.environ, NUMBA_NUM_THREADS='1')
     d_default = run_child(10_000, diag_duration, dt, check=0)
     d_single = run_child(10_000, diag_duration, dt, check=0, env=env1)
     diag = {'duration_s': diag_duration, 'default_wall_s': d_default['wall_s'],
-            'openblas_1_thread_wall_s': d_single['wall_s'],
-            'speedup': d_default['wall_s'] / d_single['wall_s']}
+            'one_thread_wall_s': d_single['wall_s'], 'cores': os.cpu_count(),
+            'speedup': d_single['wall_s'] / d_default['wall_s']}
     log(f"diagnostic N=10000, {diag_duration:g} s: default {d_default['wall_s']:.2f} s, "
-        f"OPENBLAS_NUM_THREADS=1 {d_single['wall_s']:.2f} s")
+        f"NUMBA_NUM_THREADS=1 {d_single['wall_s']:.2f} s")
     n_diag = 10_000 * int(round(diag_duration / dt))
     rows.append(harness.row(
-        'Monte-Carlo N = 10000 with OPENBLAS_NUM_THREADS=1 in the child (diagnostic)',
-        f"{harness.fmt_rate(n_diag / d_single['wall_s'])}",
-        f"{harness.fmt_rate(n_diag / d_default['wall_s'])} (same, default BLAS threads)",
-        diag['speedup']))
+        f'Monte-Carlo N = 10000 on all {os.cpu_count()} cores against NUMBA_NUM_THREADS=1 '
+        '(diagnostic: parallel scaling)',
+        f"{harness.fmt_rate(n_diag / d_default['wall_s'])}",
+        f"{harness.fmt_rate(n_diag / d_single['wall_s'])} (one thread)", diag['speedup']))
     # Where the batched run's time goes (N = 10 000, a few steps).
     big = initial_poses(10_000)
     prof = harness.profile_top(lambda: simulate(
@@ -179,7 +185,7 @@ def run(quick: bool) -> dict:
     details = {'dt': dt, 'duration_s': duration, 'steps': steps, 'loop_size': n_loop,
                'loop_full_state': loop_full_state,
                'loop_probe_s': {'full_state_true': w_true, 'full_state_false': w_false},
-               'loop_walls_s': loop_walls, 'runs': runs, 'blas_diagnostic': diag,
+               'loop_walls_s': loop_walls, 'runs': runs, 'threads_diagnostic': diag,
                'cpu_share_parent': (time.process_time() - cpu0) / (time.perf_counter() - wall0)}
     notes = [
         f'Loop baseline: one simulate() per trajectory with full_state={loop_full_state} '

@@ -29,13 +29,15 @@ import numpy as np
 import baseline_ivp as bi
 import harness
 from lie_regulator_ros.config import load_scenario
-from lie_regulator_ros.sim.closed_loop import simulate
+from lie_regulator_ros.sim.closed_loop import _ExactExosystemState, _generic_continuous, simulate
 
 NAME = 'simulator'
 TOLERANCE = 1e-6
 RATIO_TARGET = 100.0
 #: Real-time factor at the paper's dt (issue 14).
 RTF_TARGET = 2000.0
+#: wall_time_s of the shipped SE(2) two-robot scenario (issue 14).
+SE2_TARGET_S = 1.0
 PAPER_DT = 0.01
 #: Candidate steps (s), each dividing 400 s (and the quick horizons) exactly.
 CANDIDATES = (0.04, 0.025, 0.02, 0.01, 0.005, 0.004, 0.0032, 0.0025, 0.002, 0.0016)
@@ -45,10 +47,14 @@ MARGIN = 1.5
 
 
 def package_final(scenario, duration: float, dt: float) -> tuple[dict, float, int]:
-    """Run the package's continuous simulation; return (final state, wall s, steps)."""
-    t0 = time.perf_counter()
+    """
+    Run the package's continuous simulation; return (final state, wall s, steps).
+
+    The wall time is the trajectory's ``wall_time_s`` (the loop, as summary.json reports it;
+    the one-time compile or cache load is its ``compile_time_s``, reported apart).
+    """
     traj = simulate(scenario, duration=duration, dt=dt, mode='continuous')
-    wall = time.perf_counter() - t0
+    wall = traj.wall_time_s
     final = {k: traj.states[k][-1] for k in ('X', 'X_d', 'rate', 'delta')}
     return final, wall, traj.steps
 
@@ -92,6 +98,40 @@ def start_times(config: Path) -> dict:
                 row[f'simulate_{mode}_wall_time_s'] = summary['wall_time_s']
             out[label] = row
     return out
+
+
+def se2_rows(quick: bool) -> tuple[list, dict]:
+    """
+    The SE(2) two-robot scenario as shipped: compiled Theorem 1 loop against generic numpy.
+
+    Package: ``simulate`` (sim.se2_kernels, its summary ``wall_time_s``); baseline: the
+    generic numpy RKMK4 of ``closed_loop._generic_continuous`` (one Python call per stage),
+    the path it replaced, on the same scenario (a 12 s horizon when quick).
+    """
+    scenario = load_scenario(harness.REPO_DIR / 'config' / 'se2_two_robots.yaml')
+    duration = 12.0 if quick else scenario.duration
+    dt = scenario.sim_dt
+    traj = simulate(scenario, duration=duration, dt=dt)
+    exo = scenario.exosystem
+    n = int(round(duration / dt))
+    m = scenario.regulator.internal_model.state_dim
+    t0 = time.perf_counter()
+    X, X_d, delta, _t, _wall = _generic_continuous(
+        scenario, n, dt, scenario.plant.initial_pose, scenario.exosystem_initial, np.zeros(m),
+        _ExactExosystemState(exo.S, exo.w0), 1, None, time.perf_counter())
+    numpy_s = time.perf_counter() - t0
+    err = max(float(np.abs(X[-1] - traj.states['X'][-1]).max()),
+              float(np.abs(delta[-1] - traj.states['delta'][-1]).max()))
+    row = harness.row(
+        f'SE(2) two-robot scenario as shipped ({duration:g} s, dt {dt:g} s, Theorem 1), '
+        'wall_time_s', f'{harness.fmt_s(traj.wall_time_s)} (compile or load '
+        f'{traj.compile_time_s:.2f} s; final state within {err:.1e} of numpy)',
+        f'{harness.fmt_s(numpy_s)} (generic numpy RKMK4)', numpy_s / traj.wall_time_s,
+        f'<= {SE2_TARGET_S:g} s', traj.wall_time_s <= SE2_TARGET_S,
+        package_s=traj.wall_time_s, baseline_s=numpy_s)
+    return [row], {'duration_s': duration, 'wall_time_s': traj.wall_time_s,
+                   'compile_time_s': traj.compile_time_s, 'numpy_s': numpy_s,
+                   'max_final_difference': err}
 
 
 def max_error(errors: dict) -> float:
@@ -197,6 +237,8 @@ def run(quick: bool) -> dict:
         f"error {paper['max_error']:.1e}", harness.fmt_s(ivp_wall), ivp_wall / paper['wall_s'],
         f'>= {RTF_TARGET:g}x real time', duration / paper['wall_s'] >= RTF_TARGET,
         real_time_factor=duration / paper['wall_s']))
+    se2, details['se2'] = se2_rows(quick)
+    rows += se2
     # Start-up: compiling against loading the kernels (issue 14, item 5).
     starts = start_times(harness.SCENARIO)
     details['start_times'] = starts

@@ -75,6 +75,22 @@ class _ExactExosystemState:
         e = np.exp(np.multiply.outer(t, self._lam)) * self._c
         return (e @ self._V.T).real
 
+    def output(self, C: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """
+        Return t (...,) -> C w(t) (..., k), evaluated from the distinct eigenvalues only.
+
+        C w(t) = Re(sum_u exp(u t) A_u), A_u = sum_{j: lam_j = u} (C V)_j c_j: the harmonic
+        exosystem repeats each frequency on every axis, so this evaluates a third of the
+        exponentials of :meth:`at` and never forms the m-dimensional state.
+        """
+        unique, index = np.unique(np.round(self._lam, 12), return_inverse=True)
+        A = np.zeros((unique.size, C.shape[0]), dtype=complex)
+        np.add.at(A, index.ravel(), ((C @ self._V) * self._c).T)
+
+        def at(t: np.ndarray) -> np.ndarray:
+            return (np.exp(np.multiply.outer(np.asarray(t, dtype=float), unique)) @ A).real
+        return at
+
 
 def attitude_error(scenario: Scenario, X: np.ndarray, X_d: np.ndarray) -> np.ndarray:
     """Return tr(I - R_e), R_e = X^-1 X_d X_r^-1, on SO(3); |log(E_r)| on other groups."""
@@ -133,11 +149,6 @@ def _steps(duration: float, dt: float) -> int:
     if n < 1:
         raise ValueError(f'duration: {duration} s is shorter than one step of {dt} s')
     return n
-
-
-def _record_rows(n: int, every: int) -> int:
-    """Return the number of recorded samples of an n-step run (k % every == 0, and k = n)."""
-    return n // every + 1 + (1 if n % every else 0)
 
 
 def _chunks(n: int, progress: Optional[Callable[[float], None]]):
@@ -217,7 +228,7 @@ def _sampled_so3(scenario: Scenario, n: int, dt: float, every: int,
     w = scenario.exosystem.w0.astype(float).copy()
     m, mw = scenario.regulator.internal_model.state_dim, w.size
     nu = scenario.y_ring.shape[0]
-    rec = np.full((_record_rows(n, every), 37 + m + mw), np.nan)
+    rec = np.full((kernels.record_rows(n, every), 37 + m + mw), np.nan)
     J = plant._J if rigid else np.eye(3).ravel()
     J_inv = plant._J_inv if rigid else np.eye(3).ravel()
     ref_stacked = ref.magnus_matrices(dt)
@@ -357,10 +368,11 @@ def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
     if rigid:
         Z[:, 18:21] = rate0
     Z[:, 21:] = delta0
-    T = _record_rows(n, every)
+    T = kernels.record_rows(n, every)
     ks = np.minimum(np.arange(T) * every, n)
     t = ks * dt
     w_rec = np.ascontiguousarray(w_of_t.at(t))
+    velocity_at = w_of_t.output(exo_true.C)
     if w_rec.shape[1] != m:                 # no metric |w - delta| without a matching model
         w_rec = np.zeros((T, 0))
     met = np.zeros((T, N, 3))
@@ -369,9 +381,7 @@ def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
 
     def velocities(k0: int, k1: int) -> np.ndarray:
         # Omega_d at t_k, t_k + dt/2, t_k + dt for the steps k0 .. k1 - 1 (the stage times)
-        tk = np.arange(k0, max(k1, k0 + 1)) * dt
-        times = np.stack([tk, tk + 0.5 * dt, tk + dt], axis=1)
-        return np.ascontiguousarray(exo_true.velocity(w_of_t.at(times)))
+        return np.ascontiguousarray(velocity_at(kernels.stage_times(k0, max(k1, k0 + 1), dt)))
 
     def stages(k0: int, k1: int, Rd: np.ndarray) -> np.ndarray:
         # the shared reference, integrated once for the batch (sim.kernels.reference_stages)

@@ -30,6 +30,22 @@ from ..lie.jit import jit, prange
 _SQRT3_12 = math.sqrt(3.0) / 12.0
 
 
+def record_rows(n: int, every: int) -> int:
+    """Return the number of recorded samples of an n-step run: k % every == 0, plus k = n."""
+    return n // every + 1 + (1 if n % every else 0)
+
+
+def stage_times(k0: int, k1: int, dt: float) -> np.ndarray:
+    """
+    Return the RKMK4 stage times t_k, t_k + dt/2, t_k + dt of the steps k0 .. k1 - 1.
+
+    Shape (k1 - k0, 3); t_k = k dt and t_k + dt as the step computes them (not (k + 1) dt),
+    so the reference velocity is evaluated at the same floats as a stage-by-stage loop.
+    """
+    tk = np.arange(k0, k1) * dt
+    return np.stack([tk, tk + 0.5 * dt, tk + dt], axis=1)
+
+
 @jit(inline=True)
 def omega_dot(o: tuple, g: tuple, j: np.ndarray, ji: np.ndarray) -> tuple:
     """Euler's equation Omega' = (Gamma - Omega x J^T Omega) J^-T (the reference's order)."""

@@ -29,6 +29,7 @@ from ..lie import jit as jit_mod
 from ..lie import kernels as vec3
 from ..lie import se2_kernels as se2
 from ..lie.jit import jit
+from . import kernels as sim_kernels
 
 _SIXTH = 1.0 / 6.0
 #: Steps of stage velocities built per numpy call (bounds the complex temporaries).
@@ -148,27 +149,19 @@ def continuous_run(x: np.ndarray, xd: np.ndarray, delta: np.ndarray, vel: np.nda
     vec3.write(xd, 0, Xd)
 
 
-def stage_velocities(scenario: Scenario, w_of_t, k0: int, k1: int, dt: float) -> np.ndarray:
+def stage_velocities(velocity_at, k0: int, k1: int, dt: float) -> np.ndarray:
     """
     Return Omega_d = C_true w(t) at t_k, t_k + dt/2, t_k + dt for k = k0 .. k1 - 1.
 
-    The three stage times of the RKMK4 step k (eq. ExoSystem, w(t) exact from
-    ``w_of_t.at``); shape (k1 - k0, 3, 3), C-contiguous, built in chunks of
-    :data:`_VELOCITY_CHUNK` steps.
+    The three stage times of the RKMK4 step k (eq. ExoSystem, w(t) exact: velocity_at is
+    ``closed_loop._ExactExosystemState.output(C)``); shape (k1 - k0, 3, 3), C-contiguous,
+    built in chunks of :data:`_VELOCITY_CHUNK` steps.
     """
-    exo = scenario.exosystem
-    out = np.empty((k1 - k0, 3, exo.velocity_dim))
+    out = np.empty((k1 - k0, 3, 3))
     for a in range(k0, k1, _VELOCITY_CHUNK):
         b = min(k1, a + _VELOCITY_CHUNK)
-        tk = np.arange(a, b) * dt
-        times = np.stack([tk, tk + 0.5 * dt, tk + dt], axis=1)
-        out[a - k0:b - k0] = exo.velocity(w_of_t.at(times))
+        out[a - k0:b - k0] = velocity_at(sim_kernels.stage_times(a, b, dt))
     return out
-
-
-def _record_rows(n: int, every: int) -> int:
-    """Return the number of recorded samples of an n-step run: k % every == 0, plus k = n."""
-    return n // every + 1 + (1 if n % every else 0)
 
 
 def simulate_se2(scenario: Scenario, n: int, dt: float, X0: np.ndarray, X_d0: np.ndarray,
@@ -180,7 +173,7 @@ def simulate_se2(scenario: Scenario, n: int, dt: float, X0: np.ndarray, X_d0: np
     The compiled twin of ``closed_loop._generic_continuous`` (same arguments but progress
     and start): n steps of dt from X0 (..., 3, 3) (a batch runs one compiled call per
     trajectory), X_d0 (3, 3) or (..., 3, 3), delta0 (..., m); w_of_t gives the true
-    exosystem's state (``at(times)``, e.g. ``closed_loop._ExactExosystemState``).  The
+    exosystem's state (``output(C)``, e.g. ``closed_loop._ExactExosystemState``).  The
     gains, the internal model (S, C) and the measurement model (y°, y^r, weights) come from
     ``scenario.regulator``, the true C from ``scenario.exosystem``.  Records at k %
     record_every == 0 and at k = n.
@@ -210,17 +203,18 @@ def simulate_se2(scenario: Scenario, n: int, dt: float, X0: np.ndarray, X_d0: np
               np.ascontiguousarray(model.C, dtype=float),
               float(reg.gains.k_p), float(reg.gains.k_i))
     h = float(dt)
-    T = _record_rows(n, every)
+    T = sim_kernels.record_rows(n, every)
+    velocity_at = w_of_t.output(scenario.exosystem.C)
 
     def warm() -> None:
         # the same argument types on copies: compiles (or loads) before the clock starts
-        vel1 = stage_velocities(scenario, w_of_t, 0, 1, h)
+        vel1 = stage_velocities(velocity_at, 0, 1, h)
         continuous_run(X0[0].copy(), X_d0[0].copy(), delta0[0].copy(), vel1, h, 1, every,
                        *consts, np.empty((2, 9)), np.empty((2, 9)), np.empty((2, m)))
 
     compile_s = jit_mod.timed(warm)
     start = time.perf_counter()
-    vel = stage_velocities(scenario, w_of_t, 0, n, h)
+    vel = stage_velocities(velocity_at, 0, n, h)
     rec_x = np.empty((T, N, 9))
     rec_xd = np.empty((T, N, 9))
     rec_delta = np.empty((T, N, m))
