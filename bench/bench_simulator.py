@@ -18,6 +18,8 @@ after the other); three interleaved repetitions over the first 10 s give its spr
 import json
 import os
 from pathlib import Path
+import re
+import signal
 import subprocess
 import sys
 import tempfile
@@ -59,33 +61,57 @@ def package_final(scenario, duration: float, dt: float) -> tuple[dict, float, in
     return final, wall, traj.steps
 
 
+#: ROS domain of the regulator_node start-up probe (loopback only, see start_times).
+DOMAIN_START = 96
+_READY = re.compile(r'step kernels ready in ([0-9.]+) s')
+
+
+def node_start(config: Path, env: dict) -> dict:
+    """
+    Start the real ``regulator_node`` executable and time its kernels' start-up.
+
+    The node logs 'regulator: step kernels ready in X s' from its constructor (the
+    compile or cache load before its first step); the process is stopped (SIGINT) once the
+    line is read.  Returns the logged time and the process's time to that line.
+    """
+    exe = str(Path(sys.executable).with_name('regulator_node'))
+    env = dict(env, ROS_DOMAIN_ID=str(DOMAIN_START), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    env.pop('ROS_STATIC_PEERS', None)
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([exe, '--ros-args', '--params-file', str(config)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for line in proc.stdout:
+            found = _READY.search(line)
+            if found:
+                return {'regulator_node_kernels_s': float(found.group(1)),
+                        'regulator_node_to_log_s': time.perf_counter() - t0}
+        raise RuntimeError(f'regulator_node exited ({proc.wait()}) without the ready line')
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 def start_times(config: Path) -> dict:
     """
-    Cold (compiling) and cached start of `lie-regulator simulate` and of the regulator step.
+    Cold (compiling) and cached start of ``regulator_node`` and ``lie-regulator simulate``.
 
-    Each runs in a fresh interpreter with NUMBA_CACHE_DIR set to a new empty folder (cold:
+    Each runs in a fresh process with NUMBA_CACHE_DIR set to a new empty folder (cold:
     numba compiles every kernel and writes the cache), then again with the same folder
-    (cached: numba loads the compiled code).  Reported: the compile_time_s of summary.json
-    (simulate, sampled and continuous) and SampledRegulator.warm_up (the node's start-up).
+    (cached: numba loads the compiled code).  Reported: the time regulator_node logs for its
+    kernels, and the compile_time_s of summary.json (simulate, sampled and continuous).
     """
-    probe = (
-        'import json, sys\n'
-        'from lie_regulator_ros.config import load_scenario\n'
-        'from lie_regulator_ros.control.regulator import SampledRegulator\n'
-        'sc = load_scenario(sys.argv[1])\n'
-        'print(json.dumps({"regulator_warm_up_s": SampledRegulator(sc.regulator)'
-        '.warm_up(sc.control_period)}))\n')
     out = {}
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as runs:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
         cli = str(Path(sys.executable).with_name('lie-regulator'))
         for label in ('cold', 'cached'):
-            t0 = time.perf_counter()
-            node = subprocess.run([sys.executable, '-c', probe, str(config)], env=env,
-                                  capture_output=True, text=True, check=True, timeout=600)
-            node_wall = time.perf_counter() - t0
-            row = {'regulator_process_s': node_wall,
-                   **json.loads(node.stdout.strip().splitlines()[-1])}
+            row = node_start(config, env)
             for mode in ('sampled', 'continuous'):
                 dest = Path(runs) / f'{label}-{mode}'
                 t0 = time.perf_counter()
@@ -102,7 +128,7 @@ def start_times(config: Path) -> dict:
 
 def se2_rows(quick: bool) -> tuple[list, dict]:
     """
-    The SE(2) two-robot scenario as shipped: compiled Theorem 1 loop against generic numpy.
+    Time the SE(2) two-robot scenario as shipped: compiled Theorem 1 loop against numpy.
 
     Package: ``simulate`` (sim.se2_kernels, its summary ``wall_time_s``); baseline: the
     generic numpy RKMK4 of ``closed_loop._generic_continuous`` (one Python call per stage),
@@ -245,11 +271,12 @@ def run(quick: bool) -> dict:
     for label in ('cold', 'cached'):
         st = starts[label]
         rows.append(harness.row(
-            f'Start-up, {label} numba cache: regulator_node kernels (warm_up) / '
+            f'Start-up, {label} numba cache: regulator_node kernels (its log line) / '
             f'lie-regulator simulate (compile_time_s, sampled / continuous)',
-            f"{st['regulator_warm_up_s']:.2f} s / {st['simulate_sampled_compile_time_s']:.2f}"
-            f" s / {st['simulate_continuous_compile_time_s']:.2f} s",
-            f"processes {st['regulator_process_s']:.1f} s / "
+            f"{st['regulator_node_kernels_s']:.2f} s / "
+            f"{st['simulate_sampled_compile_time_s']:.2f} s / "
+            f"{st['simulate_continuous_compile_time_s']:.2f} s",
+            f"processes {st['regulator_node_to_log_s']:.1f} s (to the log line) / "
             f"{st['simulate_sampled_process_s']:.1f} s / "
             f"{st['simulate_continuous_process_s']:.1f} s", None, 'report', None))
     # Repeatability: three interleaved repetitions over a short window.

@@ -92,7 +92,7 @@ def test_reference_step_equals_generic_magnus(substeps):
 
 
 def _closed_loop_field(scenario, velocity):
-    """The continuous closed loop on the numpy laws (the reference of sim.kernels)."""
+    """Return the continuous closed loop on the numpy laws (the reference of sim.kernels)."""
     reg, plant = scenario.regulator, scenario.plant
     model, meas = reg.internal_model, reg.measurements
     J, J_inv = plant.inertia, np.linalg.inv(plant.inertia)
