@@ -18,6 +18,7 @@ test/sim/test_se2_kernels.py checks it against the numpy reference at random sta
 
 import numpy as np
 
+from ..lie import kernels as so3
 from ..lie import se2_kernels as se2
 from ..lie.jit import jit
 
@@ -61,7 +62,7 @@ def law(X: tuple, y: np.ndarray, delta: np.ndarray, S: np.ndarray, C: np.ndarray
     pa = se2.project_to_algebra(A)          # vrp(P(A))
     u = (ad[0] - k_p * pa[0], ad[1] - k_p * pa[1], ad[2] - k_p * pa[2])     # (U_TH)
     X_inv = se2.inverse(X)
-    M = se2.mat_mul(se2.mat_mul(se2.transpose(X_inv), A), se2.transpose(X))
+    M = so3.mul(so3.mul(se2.transpose(X_inv), A), se2.transpose(X))     # any 3 x 3 product
     pb = se2.project_to_algebra(M)          # vrp(P(X^-T A X^T))
     q0 = -k_i * pb[0] * se2.Q_DIAG[0]       # Q vrp(beta), beta = -k_I P(...) (beta_TH)
     q1 = -k_i * pb[1] * se2.Q_DIAG[1]

@@ -88,7 +88,7 @@ def log(r: tuple) -> tuple:
 
 @jit
 def mul(r: tuple, e: tuple) -> tuple:
-    """Return the product R E of two rotations given as 9 floats (row-major)."""
+    """Return the product R E of two 3 x 3 matrices given as 9 floats (row-major)."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
     e00, e01, e02, e10, e11, e12, e20, e21, e22 = e
     return (r00 * e00 + r01 * e10 + r02 * e20, r00 * e01 + r01 * e11 + r02 * e21,

@@ -97,19 +97,6 @@ def inverse(x: tuple) -> tuple:
 
 
 @jit
-def mat_mul(a: tuple, b: tuple) -> tuple:
-    """Return the product A B of any two 3x3 matrices given as 9 floats (row-major)."""
-    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
-    b00, b01, b02, b10, b11, b12, b20, b21, b22 = b
-    return (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21,
-            a00 * b02 + a01 * b12 + a02 * b22,
-            a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21,
-            a10 * b02 + a11 * b12 + a12 * b22,
-            a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21,
-            a20 * b02 + a21 * b12 + a22 * b22)
-
-
-@jit
 def transpose(a: tuple) -> tuple:
     """Return A^T of a 3x3 matrix given as 9 floats (row-major)."""
     return (a[0], a[3], a[6], a[1], a[4], a[7], a[2], a[5], a[8])

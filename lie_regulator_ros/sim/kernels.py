@@ -262,24 +262,22 @@ def reference_stages(Rd0: np.ndarray, vel: np.ndarray, h: float, out: np.ndarray
     Rd = so3.read9(Rd0, 0)
     hh, hs = 0.5 * h, h / 6.0
     for k in range(vel.shape[0]):
-        u1 = (vel[k, 0, 0], vel[k, 0, 1], vel[k, 0, 2])
-        u2 = (vel[k, 1, 0], vel[k, 1, 1], vel[k, 1, 2])
-        u3 = (vel[k, 2, 0], vel[k, 2, 1], vel[k, 2, 2])
-        b1 = so3.apply_transpose(Rd, u1)            # xi_d = R_d^T Omega_d
-        tb = so3.scale(hh, b1)
-        Rd2 = so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2]))
-        db2 = so3.dexpinv(tb, so3.apply_transpose(Rd2, u2))
-        tb = so3.scale(hh, db2)
-        Rd3 = so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2]))
-        db3 = so3.dexpinv(tb, so3.apply_transpose(Rd3, u2))
-        tb = so3.scale(h, db3)
-        Rd4 = so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2]))
-        db4 = so3.dexpinv(tb, so3.apply_transpose(Rd4, u3))
-        thb = so3.rk4_combine(hs, b1, db2, db3, db4)
+        b1 = so3.apply_transpose(Rd, so3.read3(vel[k, 0], 0))     # xi_d = R_d^T Omega_d
         so3.write(out[k, 0], 0, Rd)
-        so3.write(out[k, 1], 0, Rd2)
-        so3.write(out[k, 2], 0, Rd3)
-        so3.write(out[k, 3], 0, Rd4)
+        db, mid = b1, b1
+        for s in range(1, 4):                   # the stage scheme of rkmk4_step
+            c = h if s == 3 else hh
+            tb = so3.scale(c, db)
+            Rs = so3.mul(Rd, so3.exp(tb[0], tb[1], tb[2]))
+            so3.write(out[k, s], 0, Rs)
+            db = so3.dexpinv(tb, so3.apply_transpose(Rs, so3.read3(vel[k, 1 if s < 3 else 2],
+                                                                   0)))
+            if s == 1:
+                mid = db
+            elif s == 2:
+                mid = (mid[0] + db[0], mid[1] + db[1], mid[2] + db[2])
+        thb = (hs * (b1[0] + 2.0 * mid[0] + db[0]), hs * (b1[1] + 2.0 * mid[1] + db[1]),
+               hs * (b1[2] + 2.0 * mid[2] + db[2]))
         Rd = so3.mul(Rd, so3.exp(thb[0], thb[1], thb[2]))
     so3.write(out[vel.shape[0], 0], 0, Rd)
 
@@ -301,36 +299,36 @@ def rkmk4_step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarr
     R = so3.read9(z, 0)
     om = (z[18], z[19], z[20])
     delta = z[21:]
-    l1, l2, l3, l4, ds = work[0], work[1], work[2], work[3], work[4]
+    ds = work[4]
     hh = 0.5 * h
     a1, k1 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, R,
-                              so3.read9(ref[0], 0), om, delta, y, l1)
-    ta = so3.scale(hh, a1)
-    for i in range(m):
-        ds[i] = delta[i] + hh * l1[i]
-    a2, k2 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
-                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), so3.read9(ref[1], 0),
-                              so3.axpy(om, hh, k1), ds, y, l2)
-    da2 = so3.dexpinv(ta, a2)
-    ta = so3.scale(hh, da2)
-    for i in range(m):
-        ds[i] = delta[i] + hh * l2[i]
-    a3, k3 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
-                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), so3.read9(ref[2], 0),
-                              so3.axpy(om, hh, k2), ds, y, l3)
-    da3 = so3.dexpinv(ta, a3)
-    ta = so3.scale(h, da3)
-    for i in range(m):
-        ds[i] = delta[i] + h * l3[i]
-    a4, k4 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
-                              so3.mul(R, so3.exp(ta[0], ta[1], ta[2])), so3.read9(ref[3], 0),
-                              so3.axpy(om, h, k3), ds, y, l4)
-    da4 = so3.dexpinv(ta, a4)
+                              so3.read9(ref[0], 0), om, delta, y, work[0])
+    # stages 2, 3, 4 at c = h/2, h/2, h: theta = c dexp^-1 of the last stage, Omega and
+    # delta advanced by c times the last stage's slope; (b + c) kept for the RK4 weights
+    da, k = a1, k1
+    mid_a, mid_k = a1, k1
+    for s in range(1, 4):
+        c = h if s == 3 else hh
+        th = so3.scale(c, da)
+        for i in range(m):
+            ds[i] = delta[i] + c * work[s - 1, i]
+        a, k = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
+                                so3.mul(R, so3.exp(th[0], th[1], th[2])),
+                                so3.read9(ref[s], 0), so3.axpy(om, c, k), ds, y, work[s])
+        da = so3.dexpinv(th, a)
+        if s == 1:
+            mid_a, mid_k = da, k
+        elif s == 2:
+            mid_a = (mid_a[0] + da[0], mid_a[1] + da[1], mid_a[2] + da[2])
+            mid_k = (mid_k[0] + k[0], mid_k[1] + k[1], mid_k[2] + k[2])
     hs = h / 6.0
-    tha = so3.rk4_combine(hs, a1, da2, da3, da4)
+    tha = (hs * (a1[0] + 2.0 * mid_a[0] + da[0]), hs * (a1[1] + 2.0 * mid_a[1] + da[1]),
+           hs * (a1[2] + 2.0 * mid_a[2] + da[2]))
+    l1, l2, l3, l4 = work[0], work[1], work[2], work[3]
     if rigid:
-        inc = so3.rk4_combine(hs, k1, k2, k3, k4)
-        z[18], z[19], z[20] = om[0] + inc[0], om[1] + inc[1], om[2] + inc[2]
+        z[18] = om[0] + hs * (k1[0] + 2.0 * mid_k[0] + k[0])
+        z[19] = om[1] + hs * (k1[1] + 2.0 * mid_k[1] + k[1])
+        z[20] = om[2] + hs * (k1[2] + 2.0 * mid_k[2] + k[2])
     for i in range(m):
         delta[i] = delta[i] + hs * (l1[i] + 2.0 * (l2[i] + l3[i]) + l4[i])
     so3.write(z, 0, so3.mul(R, so3.exp(tha[0], tha[1], tha[2])))

@@ -71,42 +71,35 @@ def rkmk4_step(X: tuple, Xd: tuple, delta: np.ndarray, vel: np.ndarray, h: float
     work: (5, m) scratch (four stage slopes of delta and a stage delta).
     """
     m = delta.shape[0]
-    l1, l2, l3, l4, ds = work[0], work[1], work[2], work[3], work[4]
-    o1 = (vel[0, 0], vel[0, 1], vel[0, 2])
-    o2 = (vel[1, 0], vel[1, 1], vel[1, 2])
-    o3 = (vel[2, 0], vel[2, 1], vel[2, 2])
+    ds = work[4]
     hh = 0.5 * h
-    u1, b1 = field(X, Xd, o1, delta, y_ring, y_ref, weights, S, C, k_p, k_i, y, l1)
-    ta = vec3.scale(hh, u1)
-    tb = vec3.scale(hh, b1)
-    for i in range(m):
-        ds[i] = delta[i] + hh * l1[i]
-    u2, b2 = field(se2.mul(X, se2.exp(ta[0], ta[1], ta[2])),
-                   se2.mul(Xd, se2.exp(tb[0], tb[1], tb[2])), o2, ds, y_ring, y_ref,
-                   weights, S, C, k_p, k_i, y, l2)
-    du2 = se2.dexpinv(ta, u2)
-    db2 = se2.dexpinv(tb, b2)
-    ta = vec3.scale(hh, du2)
-    tb = vec3.scale(hh, db2)
-    for i in range(m):
-        ds[i] = delta[i] + hh * l2[i]
-    u3, b3 = field(se2.mul(X, se2.exp(ta[0], ta[1], ta[2])),
-                   se2.mul(Xd, se2.exp(tb[0], tb[1], tb[2])), o2, ds, y_ring, y_ref,
-                   weights, S, C, k_p, k_i, y, l3)
-    du3 = se2.dexpinv(ta, u3)
-    db3 = se2.dexpinv(tb, b3)
-    ta = vec3.scale(h, du3)
-    tb = vec3.scale(h, db3)
-    for i in range(m):
-        ds[i] = delta[i] + h * l3[i]
-    u4, b4 = field(se2.mul(X, se2.exp(ta[0], ta[1], ta[2])),
-                   se2.mul(Xd, se2.exp(tb[0], tb[1], tb[2])), o3, ds, y_ring, y_ref,
-                   weights, S, C, k_p, k_i, y, l4)
-    du4 = se2.dexpinv(ta, u4)
-    db4 = se2.dexpinv(tb, b4)
+    u1, b1 = field(X, Xd, vec3.read3(vel[0], 0), delta, y_ring, y_ref, weights, S, C, k_p,
+                   k_i, y, work[0])
+    # stages 2, 3, 4 at c = h/2, h/2, h from the last stage's dexp^-1 (both factors) and
+    # delta slope; (b + c) kept for the RK4 weights
+    du, db = u1, b1
+    mid_u, mid_b = u1, b1
+    for s in range(1, 4):
+        c = h if s == 3 else hh
+        ta, tb = vec3.scale(c, du), vec3.scale(c, db)
+        for i in range(m):
+            ds[i] = delta[i] + c * work[s - 1, i]
+        u, b = field(se2.mul(X, se2.exp(ta[0], ta[1], ta[2])),
+                     se2.mul(Xd, se2.exp(tb[0], tb[1], tb[2])),
+                     vec3.read3(vel[1 if s < 3 else 2], 0), ds, y_ring, y_ref, weights, S, C,
+                     k_p, k_i, y, work[s])
+        du, db = se2.dexpinv(ta, u), se2.dexpinv(tb, b)
+        if s == 1:
+            mid_u, mid_b = du, db
+        elif s == 2:
+            mid_u = (mid_u[0] + du[0], mid_u[1] + du[1], mid_u[2] + du[2])
+            mid_b = (mid_b[0] + db[0], mid_b[1] + db[1], mid_b[2] + db[2])
     hs = h * _SIXTH
-    tha = vec3.rk4_combine(hs, u1, du2, du3, du4)
-    thb = vec3.rk4_combine(hs, b1, db2, db3, db4)
+    tha = (hs * (u1[0] + 2.0 * mid_u[0] + du[0]), hs * (u1[1] + 2.0 * mid_u[1] + du[1]),
+           hs * (u1[2] + 2.0 * mid_u[2] + du[2]))
+    thb = (hs * (b1[0] + 2.0 * mid_b[0] + db[0]), hs * (b1[1] + 2.0 * mid_b[1] + db[1]),
+           hs * (b1[2] + 2.0 * mid_b[2] + db[2]))
+    l1, l2, l3, l4 = work[0], work[1], work[2], work[3]
     for i in range(m):
         delta[i] = delta[i] + hs * (l1[i] + 2.0 * (l2[i] + l3[i]) + l4[i])
     return (se2.mul(X, se2.exp(tha[0], tha[1], tha[2])),

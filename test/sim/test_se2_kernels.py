@@ -26,7 +26,7 @@ from lie_regulator_ros.config import load_scenario
 from lie_regulator_ros.control import theorem1_kernels
 from lie_regulator_ros.control.measurements import body_measurements, MeasurementModel
 from lie_regulator_ros.control.theorem1 import theorem1_law
-from lie_regulator_ros.lie import se2, se2_kernels as k
+from lie_regulator_ros.lie import kernels as so3k, se2, se2_kernels as k
 from lie_regulator_ros.sim import integrators
 from lie_regulator_ros.sim.closed_loop import _ExactExosystemState, _generic_continuous
 from lie_regulator_ros.sim.se2_kernels import simulate_se2
@@ -104,8 +104,8 @@ def test_mul_and_inverse_match_numpy(a, b):
 @SETTINGS
 @given(a=mat9, b=mat9)
 def test_mat_mul_and_transpose_match_numpy(a, b):
-    """mat_mul and transpose are the 3x3 product and transpose of any matrices."""
-    _close(_mat(k.mat_mul(a, b)), _mat(a) @ _mat(b))
+    """lie.kernels.mul and transpose are the 3x3 product and transpose of any matrices."""
+    _close(_mat(so3k.mul(a, b)), _mat(a) @ _mat(b))
     _close(_mat(k.transpose(a)), _mat(a).T, 0.0)
 
 
