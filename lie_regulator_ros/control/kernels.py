@@ -21,8 +21,11 @@ Layouts (all float64 arrays, so that one call carries everything):
 * the regulator state (:func:`state_size`, m = the rows of ``stacked`` less 6): delta (m),
   attitude (9, row-major), last rate (3), last command (3), steps, has-last-rate,
   has-last-command (a longer buffer is read up to there);
-* a step's output: the next state, then the command (3), the cost, Omega~ (3),
-  Omega^c (3), saturated, held (:data:`INFO_SIZE` after the state).
+* a step's output (:func:`output_size`): the next state, then the command (3), the cost,
+  Omega~ (3), Omega^c (3), saturated, held, defined (Omega~ and Omega^c are: backstepping,
+  no hold) (:data:`INFO_SIZE` after the state);
+* every state buffer ends with the layout tags (m, n, k) = (m, 3, 3), which the step checks
+  before it reads the buffer (a state of another layout is refused, never misread).
 """
 
 import math
@@ -39,15 +42,38 @@ NU, M, KS = 32, 33, 34
 P_SIZE = 35
 #: Entries of a step's output after the next state: command 3, cost, Omega~ 3, Omega^c 3,
 #: saturated, held.
-INFO_SIZE = 12
+INFO_SIZE = 13
 # offsets inside the info block
-CMD, COST, RATE_ERR, OMEGA_C, SATURATED, HELD = 0, 3, 4, 7, 10, 11
+CMD, COST, RATE_ERR, OMEGA_C, SATURATED, HELD, DEFINED = 0, 3, 4, 7, 10, 11, 12
+#: Layout tags (m, n, k) at the end of every state buffer.
+TAGS = 3
 
 
 @jit
 def state_size(m: int) -> int:
-    """Length of the SO(3) regulator state for an internal model of dimension m."""
+    """Return the length of the SO(3) regulator state (no tags) for an internal model m."""
     return m + 18
+
+
+@jit
+def output_size(m: int) -> int:
+    """Return the length of a step's output buffer: state, info block and layout tags."""
+    return m + 18 + INFO_SIZE + TAGS
+
+
+@jit(inline=True)
+def write_tags(out: np.ndarray, m: int) -> None:
+    """Write the layout tags (m, 3, 3) at the end of a state or output buffer."""
+    e = out.shape[0]
+    out[e - 3], out[e - 2], out[e - 1] = float(m), 3.0, 3.0
+
+
+@jit(inline=True)
+def tags_ok(state: np.ndarray, m: int) -> bool:
+    """Return whether `state` is an SO(3) state buffer of internal-model dimension m."""
+    e = state.shape[0]
+    return (e >= m + 18 + TAGS and state[e - 3] == m and state[e - 2] == 3.0
+            and state[e - 1] == 3.0)
 
 
 @jit(inline=True)
@@ -256,6 +282,7 @@ def hold(p: np.ndarray, stacked: np.ndarray, state: np.ndarray, rate: np.ndarray
         out[n + k] = 0.0
     out[n + COST] = math.nan
     out[n + HELD] = 1.0
+    write_tags(out, m)
 
 
 @jit
@@ -323,13 +350,13 @@ def node_step_ext(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np
     :func:`step` with its constants in one array (:func:`pack`): fewer arguments to pass.
 
     Returns -1 without touching `out` when the shapes do not fit the constants (y not
-    (nu, 3), rate not (3,), state too short, attitude neither empty nor (9,)), so the caller
-    can refuse them; else 1 for a step, 0 for a hold.
+    (nu, 3), rate not (3,), state not tagged (m, 3, 3), attitude neither empty nor (9,)),
+    so the caller can refuse them; else 1 for a step, 0 for a hold.
     """
     p, refs, stacked, G = unpack(consts)
     m = stacked.shape[0] - 6
     if (y.shape[0] != refs.shape[0] or y.shape[1] != 3 or rate.shape[0] != 3
-            or state.shape[0] < m + 18 or out.shape[0] < m + 18 + INFO_SIZE
+            or not tags_ok(state, m) or out.shape[0] != m + 18 + INFO_SIZE + TAGS
             or (attitude.shape[0] != 0 and attitude.shape[0] != 9)
             or (feed.shape[0] != 0 and feed.shape[0] != 6)):
         return -1
@@ -338,10 +365,15 @@ def node_step_ext(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np
 
 @jit
 def node_hold(consts: np.ndarray, state: np.ndarray, rate: np.ndarray, dt: float,
-              out: np.ndarray) -> None:
-    """:func:`hold` with its constants in one array (:func:`pack`)."""
+              out: np.ndarray) -> int:
+    """:func:`hold` with its constants in one array (:func:`pack`); -1 for a bad layout."""
     p, _, stacked, _ = unpack(consts)
+    m = stacked.shape[0] - 6
+    if (rate.shape[0] != 3 or not tags_ok(state, m)
+            or out.shape[0] != m + 18 + INFO_SIZE + TAGS):
+        return -1
     hold(p, stacked, state, rate, dt, out)
+    return 0
 
 
 @jit
@@ -391,4 +423,6 @@ def step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
     so3.write(out, n + OMEGA_C, omega_c)
     out[n + SATURATED] = 1.0 if saturated else 0.0
     out[n + HELD] = 0.0
+    out[n + DEFINED] = p[BACKSTEPPING]
+    write_tags(out, m)
     return True

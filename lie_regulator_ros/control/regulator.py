@@ -119,11 +119,13 @@ class RegulatorState:
 
     The values live in one float64 buffer, laid out as the compiled SO(3) step reads and
     writes it (:mod:`.kernels`): delta, attitude (row-major), last rate, last command,
-    steps, has-last-rate, has-last-command.  A step of the compiled kernel therefore
-    returns its next state without copying; the fields are read-only views.
+    steps, has-last-rate, has-last-command, and the layout tags (m, n, k) at its end.  A
+    compiled step therefore returns its next state without copying; the fields are
+    read-only views.
     """
 
-    __slots__ = ('_buf', '_layout')
+    __slots__ = ('_buf',)
+    _FIELDS = ('delta', 'attitude', 'last_rate', 'steps', 'last_command')
 
     def __init__(self, delta: np.ndarray, attitude: np.ndarray,
                  last_rate: Optional[np.ndarray] = None, steps: int = 0,
@@ -142,7 +144,7 @@ class RegulatorState:
         if k is None:
             k = 3 if n == 3 else n * n
         m = d.size
-        buf = np.zeros(m + n * n + 2 * k + 3)
+        buf = np.zeros(m + n * n + 2 * k + 3 + kernels.TAGS)
         buf[:m] = d
         buf[m:m + n * n] = X.ravel()
         o = m + n * n
@@ -154,8 +156,17 @@ class RegulatorState:
                 buf[i:i + k] = a
                 buf[flag] = 1.0
         buf[o + 2 * k] = float(steps)
+        buf[-3:] = m, n, k
         self._buf = buf
-        self._layout = (m, n, k)
+
+    def buffer(self) -> np.ndarray:
+        """Return a copy of the packed state (the layout of :mod:`.kernels`, tags included)."""
+        return self._buf.copy()
+
+    @property
+    def _layout(self) -> tuple[int, int, int]:
+        b = self._buf
+        return int(b[-3]), int(b[-2]), int(b[-1])
 
     def _view(self, start: int, stop: int) -> np.ndarray:
         v = self._buf[start:stop]
@@ -203,7 +214,6 @@ class RegulatorState:
         return RegulatorState(**fields, velocity_dim=self._layout[2])
 
     __replace__ = replace
-    _FIELDS = ('delta', 'attitude', 'last_rate', 'steps', 'last_command')
 
     def __reduce__(self) -> tuple:
         """Pickle and copy by the fields."""
@@ -226,33 +236,20 @@ class StepInfo:
 
     cost (1/2) sum w|e|^2, rate error Omega~ and virtual command Omega^c (backstepping
     only, else None), whether the command was saturated and whether the step was a hold
-    (safe command, internal model not innovated).  After a compiled step the values are
-    read from the step's output buffer (:mod:`.kernels`, info block).
+    (safe command, internal model not innovated).
     """
 
-    __slots__ = ('_buf', '_off', '_fields')
+    __slots__ = ('_fields',)
+    _NAMES = ('cost', 'rate_error', 'omega_c', 'saturated', 'held')
 
     def __init__(self, cost: float, rate_error: Optional[np.ndarray],
                  omega_c: Optional[np.ndarray], saturated: bool = False,
                  held: bool = False) -> None:
         """Store the values."""
-        self._buf = None
         self._fields = (float(cost), rate_error, omega_c, bool(saturated), bool(held))
 
     def _get(self, i: int):
-        if self._buf is None:
-            return self._fields[i]
-        b, o = self._buf, self._off
-        if i == 0:
-            return float(b[o + kernels.COST])
-        if i in (1, 2):
-            if self._fields is None:          # not backstepping
-                return None
-            s = o + (kernels.RATE_ERR if i == 1 else kernels.OMEGA_C)
-            v = b[s:s + 3]
-            v.flags.writeable = False
-            return v
-        return bool(b[o + (kernels.SATURATED if i == 3 else kernels.HELD)] != 0.0)
+        return self._fields[i]
 
     cost = property(lambda self: self._get(0), doc='(1/2) sum_i w_i |e_i|^2 (NaN on a hold).')
     rate_error = property(lambda self: self._get(1), doc='Omega~ (backstepping), or None.')
@@ -266,24 +263,43 @@ class StepInfo:
 
     def __repr__(self) -> str:
         """StepInfo(cost=..., ...)."""
-        names = ('cost', 'rate_error', 'omega_c', 'saturated', 'held')
-        return 'StepInfo(' + ', '.join(f'{n}={self._get(i)!r}' for i, n in enumerate(names)) + ')'
+        inner = ', '.join(f'{n}={self._get(i)!r}' for i, n in enumerate(self._NAMES))
+        return f'StepInfo({inner})'
+
+
+class _KernelStepInfo(StepInfo):
+    """A :class:`StepInfo` read from a compiled step's output buffer (its info block)."""
+
+    __slots__ = ('_buf',)
+
+    def _get(self, i: int):
+        b = self._buf
+        o = b.shape[0] - kernels.TAGS - kernels.INFO_SIZE
+        if i == 0:
+            return float(b[o + kernels.COST])
+        if i in (1, 2):
+            if b[o + kernels.DEFINED] == 0.0:          # not backstepping, or a hold
+                return None
+            s = o + (kernels.RATE_ERR if i == 1 else kernels.OMEGA_C)
+            return self._view(s)
+        return bool(b[o + (kernels.SATURATED if i == 3 else kernels.HELD)] != 0.0)
+
+    def _view(self, s: int) -> np.ndarray:
+        v = self._buf[s:s + 3]
+        v.flags.writeable = False
+        return v
 
 
 _new = object.__new__
 
 
-def _compiled_result(out: np.ndarray, layout: tuple, backstepping: Optional[bool]
-                     ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
+def _compiled_result(out: np.ndarray) -> tuple[np.ndarray, RegulatorState, StepInfo]:
     """Wrap a compiled step's output buffer as (command, next state, info) without copies."""
     state = _new(RegulatorState)
     state._buf = out
-    state._layout = layout
-    info = _new(StepInfo)
-    n = layout[0] + 18
+    info = _new(_KernelStepInfo)
     info._buf = out
-    info._off = n
-    info._fields = backstepping
+    n = out.shape[0] - kernels.TAGS - kernels.INFO_SIZE
     return out[n:n + 3], state, info
 
 
@@ -362,7 +378,6 @@ def model_matrices(exo: Exosystem, dt: Optional[float]) -> tuple[np.ndarray, np.
 
 _EMPTY = np.zeros(0)
 _F8 = np.dtype(np.float64)
-_SHAPE3 = (3,)
 
 
 @dataclass(frozen=True, eq=False)
@@ -387,13 +402,9 @@ class SampledRegulator:
         object.__setattr__(self, '_params', pack_params(cfg) if fast else None)
         object.__setattr__(self, '_refs', pack_refs(cfg.measurements) if fast else None)
         m = cfg.internal_model.state_dim
-        object.__setattr__(self, '_layout', (m, 3, 3))
-        object.__setattr__(self, '_out_len', kernels.state_size(m) + kernels.INFO_SIZE)
-        object.__setattr__(self, '_y_shape', (cfg.measurements.count, 3))
+        object.__setattr__(self, '_out_len', kernels.output_size(m))
         object.__setattr__(self, '_per_dt', {})
-        object.__setattr__(self, '_backstepping', True if cfg.mode == 'backstepping' else None)
         object.__setattr__(self, '_info_off', kernels.state_size(m))
-        object.__setattr__(self, '_cmd_end', kernels.state_size(m) + 3)
         if fast:
             object.__setattr__(self, '_fast_step', self._make_fast_step())
             object.__setattr__(self, 'step', self._fast_step)
@@ -485,25 +496,26 @@ class SampledRegulator:
         compiled kernel plus a few Python operations; __post_init__ binds it as the
         instance's ``step`` (bench/bench_regulator_step.py measures it).
         """
-        layout, per_dt, consts_for = self._layout, self._per_dt, self.kernel_constants
-        out_len, info_off, cmd_end = self._out_len, self._info_off, self._cmd_end
-        backstepping, numpy_step, attitude_arg = (self._backstepping, self._numpy_step,
-                                                  self._attitude_arg)
+        per_dt, consts_for = self._per_dt, self.kernel_constants
+        out_len, info_off = self._out_len, self._info_off
+        cmd_end = info_off + 3
+        numpy_step, attitude_arg = self._numpy_step, self._attitude_arg
         node_step, node_step_ext = kernels.node_step, kernels.node_step_ext
         empty, ndarray, asarray = np.empty, np.ndarray, np.asarray
         f8, no_array = _F8, _EMPTY
         new_state = functools.partial(_new, RegulatorState)
-        new_info = functools.partial(_new, StepInfo)
+        new_info = functools.partial(_new, _KernelStepInfo)
 
         def fast_step(state: RegulatorState, y: np.ndarray, rate: np.ndarray, dt: float,
                       attitude: Optional[np.ndarray] = None
                       ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
-            if state._layout is not layout and state._layout != layout:
-                return numpy_step(state, y, rate, dt, attitude)
+            # The compiled step checks the shapes and the state's layout tags itself.
             if type(y) is not ndarray or y.dtype is not f8:
                 y = asarray(y, dtype=float)
             if type(rate) is not ndarray or rate.dtype is not f8:
                 rate = asarray(rate, dtype=float)
+            if y.ndim != 2 or rate.ndim != 1:
+                return numpy_step(state, y, rate, dt, attitude)
             if type(dt) is not float:
                 dt = float(dt)
             consts = per_dt.get(dt)
@@ -519,11 +531,8 @@ class SampledRegulator:
                 return numpy_step(state, y, rate, dt, attitude)
             new = new_state()
             new._buf = out
-            new._layout = layout
             info = new_info()
             info._buf = out
-            info._off = info_off
-            info._fields = backstepping
             return out[info_off:cmd_end], new, info
 
         return fast_step
@@ -593,12 +602,12 @@ class SampledRegulator:
         so the model neither learns from bad data nor drifts out of phase).  The attitude
         estimate is propagated with `rate` if it is valid (finite), else with the last rate.
         """
-        if self._fast and state._layout == self._layout:
-            r = np.full(3, np.nan) if rate is None else np.asarray(rate, dtype=float)
-            if r.shape == (3,):
-                out = np.empty(self._out_len)
-                kernels.node_hold(self.kernel_constants(float(dt)), state._buf, r, float(dt), out)
-                return _compiled_result(out, self._layout, None)
+        if self._fast:
+            r = np.full(3, np.nan) if rate is None else np.asarray(rate, dtype=float).ravel()
+            out = np.empty(self._out_len)
+            if kernels.node_hold(self.kernel_constants(float(dt)), state._buf, r, float(dt),
+                                 out) >= 0:
+                return _compiled_result(out)
         exo = self.config.internal_model
         valid_rate = rate is not None and bool(np.all(np.isfinite(rate)))
         use = np.array(rate, dtype=float) if valid_rate else state.last_rate
@@ -622,14 +631,12 @@ class SampledRegulator:
                                np.asarray(acceleration, dtype=float).ravel()])
         y_a, rate_a = np.asarray(y, dtype=float), np.asarray(rate, dtype=float)
         att = _EMPTY if attitude is None else self._attitude_arg(attitude)
-        if (self._fast and state._layout == self._layout and feed.shape == (6,)
-                and y_a.shape == self._y_shape and rate_a.shape == _SHAPE3
-                and att is not None):
+        if self._fast and feed.shape == (6,) and y_a.ndim == 2 and rate_a.ndim == 1:
             out = np.empty(self._out_len)
             consts = self.kernel_constants(float(dt))
             if kernels.node_step_ext(consts, state._buf, y_a, rate_a, float(dt), att, feed,
                                      out) >= 0:
-                return _compiled_result(out, self._layout, self._backstepping)
+                return _compiled_result(out)
         cfg = self.config
         X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude
         raw, rate_error, omega_c = feedforward_law(cfg, X, rate, y, velocity, acceleration)

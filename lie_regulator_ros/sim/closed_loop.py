@@ -221,7 +221,7 @@ def _sampled_so3(scenario: Scenario, n: int, dt: float, every: int,
     rigid = cfg.model == 'rigid_body'
     rng = np.random.default_rng(cfg.noise_seed)
     consts = reg.kernel_constants(dt)
-    gs = reg.initial_state(attitude=cfg.initial_pose)._buf.copy()
+    gs = reg.initial_state(attitude=cfg.initial_pose).buffer()
     ps0 = plant.initial_state()
     ps = np.concatenate([ps0.X.ravel(), ps0.rate]).astype(float)
     rd = np.array(scenario.exosystem_initial, dtype=float).ravel()

@@ -15,10 +15,10 @@ from ..config import PlantConfig
 from ..control.exosystem import Exosystem
 from ..lie import jit
 from ..lie.base import MatrixLieGroup
-from ..lie import kernels as so3k
 from . import kernels
 from .plants import RigidBody, step_kinematic, step_rigid_body
 
+_NO_INERTIA = np.eye(3).ravel()
 _GAUSS = (0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0)
 
 
@@ -78,11 +78,12 @@ class ReferenceGenerator:
         X_d, w = state.X_d, state.w
         if self._so3:
             # The compiled Magnus step (sim.kernels), the exosystem node's hot path.
-            w_n = np.empty(w.shape[0])
-            X = kernels.reference_step(tuple(X_d.ravel().tolist()),
-                                       np.ascontiguousarray(w, dtype=float),
-                                       self.magnus_matrices(h), h, self.substeps, w_n)
-            return ReferenceState(state.t + dt, np.array(X).reshape(3, 3), w_n)
+            X_n, w_n = np.empty((3, 3)), np.empty(w.shape[0])
+            kernels.reference_advance(np.ascontiguousarray(X_d, dtype=float).reshape(9),
+                                      np.ascontiguousarray(w, dtype=float),
+                                      self.magnus_matrices(h), h, self.substeps,
+                                      X_n.reshape(9), w_n)
+            return ReferenceState(state.t + dt, X_n, w_n)
         phi1, phi2, phi = (exo.transition(c * h) for c in (*_GAUSS, 1.0))
         for _ in range(self.substeps):
             A1 = g.hat(exo.velocity(phi1 @ w))
@@ -171,8 +172,8 @@ class SampledPlant:
     @staticmethod
     def _body_directions(state: PlantState, inertial: list) -> list:
         """Return R^T d for each inertial direction d (SO(3), float lists)."""
-        R = tuple(state.X.ravel().tolist())
-        return [list(so3k.apply_transpose(R, tuple(d))) for d in inertial]
+        # d^T R = (R^T d)^T for every row d: one product
+        return (np.asarray(inertial, dtype=float) @ state.X).tolist()
 
     def measure_lists(self, state: PlantState, inertial_directions: list,
                       rng: Optional[np.random.Generator] = None) -> tuple[list, list]:
@@ -196,15 +197,15 @@ class SampledPlant:
                 all(type(c) is float for c in v):
             # Compiled path; anything non-finite takes the checked numpy path (which raises).
             rate = state.rate.tolist()
-            if math.isfinite(sum(v) + sum(rate) + dt) and dt > 0.0:
-                R0 = tuple(state.X.ravel().tolist())
-                if self.body is not None:
-                    R, om = kernels.rigid_body_step(R0, tuple(rate), tuple(v), float(dt),
-                                                    self._J, self._J_inv,
-                                                    self.config.substeps)
-                    return PlantState(state.t + dt, np.array(R).reshape(3, 3), np.array(om))
-                X = kernels.kinematic_step(R0, tuple(v), float(dt))
-                return PlantState(state.t + dt, np.array(X).reshape(3, 3), np.array(v))
+            if len(rate) == 3 and math.isfinite(sum(v) + sum(rate) + dt) and dt > 0.0:
+                X_n, rate_n = np.empty((3, 3)), np.empty(3)
+                rigid = self.body is not None
+                kernels.plant_step(np.ascontiguousarray(state.X, dtype=float).reshape(9),
+                                   np.array(rate), np.array(v), float(dt),
+                                   self._J if rigid else _NO_INERTIA,
+                                   self._J_inv if rigid else _NO_INERTIA,
+                                   self.config.substeps, rigid, X_n.reshape(9), rate_n)
+                return PlantState(state.t + dt, X_n, rate_n)
         if self.body is not None:
             R, rate = step_rigid_body(state.X, state.rate, command, dt, self.body,
                                       substeps=self.config.substeps)

@@ -136,6 +136,34 @@ def reference_step(X: tuple, w: np.ndarray, stacked: np.ndarray, h: float, subst
     return X
 
 
+@jit
+def plant_step(X: np.ndarray, rate: np.ndarray, command: np.ndarray, dt: float,
+               j: np.ndarray, ji: np.ndarray, substeps: int, rigid: bool, X_out: np.ndarray,
+               rate_out: np.ndarray) -> None:
+    """
+    Advance one vehicle held at `command` over dt, on arrays: the plant node's call.
+
+    X (9,) row-major, rate and command (3,); rigid body (:func:`rigid_body_step`, rate =
+    Omega) or kinematic plant (:func:`kinematic_step`, rate = the command applied).  Writes
+    X_out (9,) and rate_out (3,).
+    """
+    R = so3.read9(X, 0)
+    u = so3.read3(command, 0)
+    if rigid:
+        R, om = rigid_body_step(R, so3.read3(rate, 0), u, dt, j, ji, substeps)
+    else:
+        R, om = kinematic_step(R, u, dt), u
+    so3.write(X_out, 0, R)
+    so3.write(rate_out, 0, om)
+
+
+@jit
+def reference_advance(X: np.ndarray, w: np.ndarray, stacked: np.ndarray, h: float,
+                      substeps: int, X_out: np.ndarray, w_out: np.ndarray) -> None:
+    """:func:`reference_step` on arrays (X (9,) in, X_out (9,) out): the exosystem node's call."""
+    so3.write(X_out, 0, reference_step(so3.read9(X, 0), w, stacked, h, substeps, w_out))
+
+
 @jit(inline=True)
 def body_directions(R: tuple, Rd: tuple, y_ring: np.ndarray, out: np.ndarray) -> None:
     """Write y_i = R^T R_d y°_i (eq. of the measurements y_i = X^-1 X_d y°_i) into out."""
@@ -169,7 +197,7 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
     y = np.empty((nu, 3))
     rate = np.empty(3)
     L = reg.state_size(m)
-    out = np.empty(L + reg.INFO_SIZE)
+    out = np.empty(reg.output_size(m))
     no_array = np.empty(0)
     w_next = np.empty(mw)
     R = so3.read9(ps, 0)
