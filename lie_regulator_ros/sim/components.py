@@ -136,10 +136,14 @@ class SampledPlant:
                                np.ascontiguousarray(body.J_inv.ravel(), dtype=float))
 
     def warm_up(self, dt: float) -> float:
-        """Compile or load the plant's kernels (one step from the initial state); time in s."""
+        """Compile or load the plant's kernels (a measurement and a step); time in s."""
         state = self.initial_state()
-        return jit.timed(lambda: self.advance(state, np.zeros(self.group.tangent_dim),
-                                              float(dt)))
+        n = self.group.matrix_dim
+
+        def run() -> None:
+            self.measure_lists(state, np.eye(n)[:2].tolist())
+            self.advance(state, np.zeros(self.group.tangent_dim), float(dt))
+        return jit.timed(run)
 
     def initial_state(self, t0: float = 0.0) -> PlantState:
         """State at t0 from the configuration."""
@@ -156,9 +160,7 @@ class SampledPlant:
         has any) is drawn from `rng`.
         """
         if self._so3:
-            dirs = (inertial_directions.tolist() if isinstance(inertial_directions, np.ndarray)
-                    else inertial_directions)
-            y = np.array(self._body_directions(state, dirs))
+            y = self._body_directions(state, inertial_directions)
         else:
             y = np.linalg.solve(state.X, np.asarray(inertial_directions, dtype=float).T).T
         rate = state.rate
@@ -170,10 +172,14 @@ class SampledPlant:
         return y, rate
 
     @staticmethod
-    def _body_directions(state: PlantState, inertial: list) -> list:
-        """Return R^T d for each inertial direction d (SO(3), float lists)."""
-        # d^T R = (R^T d)^T for every row d: one product
-        return (np.asarray(inertial, dtype=float) @ state.X).tolist()
+    def _body_directions(state: PlantState, inertial) -> np.ndarray:
+        """Return R^T d for each inertial direction d (SO(3)), (nu, 3)."""
+        # the kernels' own R^T d (sim.kernels.body_frame), so the nodes' measurements equal
+        # the sampled simulator's bit for bit
+        d = np.ascontiguousarray(inertial, dtype=float)
+        out = np.empty(d.shape)
+        kernels.body_frame(np.ascontiguousarray(state.X, dtype=float).reshape(9), d, out)
+        return out
 
     def measure_lists(self, state: PlantState, inertial_directions: list,
                       rng: Optional[np.random.Generator] = None) -> tuple[list, list]:
@@ -185,7 +191,8 @@ class SampledPlant:
         cfg = self.config
         noisy = rng is not None and (cfg.direction_noise_std > 0.0 or cfg.rate_noise_std > 0.0)
         if self._so3 and not noisy:
-            return self._body_directions(state, inertial_directions), state.rate.tolist()
+            return (self._body_directions(state, inertial_directions).tolist(),
+                    state.rate.tolist())
         y, rate = self.measure(state, np.array(inertial_directions, dtype=float), rng)
         return y.tolist(), rate.tolist()
 

@@ -158,6 +158,15 @@ def plant_step(X: np.ndarray, rate: np.ndarray, command: np.ndarray, dt: float,
 
 
 @jit
+def body_frame(X: np.ndarray, inertial: np.ndarray, out: np.ndarray) -> None:
+    """Write R^T d_i for every inertial direction d_i (rows of inertial) into out (nu, 3)."""
+    R = so3.read9(X, 0)
+    for i in range(inertial.shape[0]):
+        v = so3.apply_transpose(R, so3.read3(inertial[i], 0))
+        out[i, 0], out[i, 1], out[i, 2] = v[0], v[1], v[2]
+
+
+@jit
 def reference_advance(X: np.ndarray, w: np.ndarray, stacked: np.ndarray, h: float,
                       substeps: int, X_out: np.ndarray, w_out: np.ndarray) -> None:
     """:func:`reference_step` on arrays (X (9,) in, X_out (9,) out): the exosystem node's call."""
