@@ -103,13 +103,6 @@ def transpose(a: tuple) -> tuple:
 
 
 @jit
-def act(x: tuple, y: tuple) -> tuple:
-    """Return X y, the left action on a homogeneous 3-vector y ((x, y, 1) for a point)."""
-    return (x[0] * y[0] + x[1] * y[1] + x[2] * y[2], x[3] * y[0] + x[4] * y[1] + x[5] * y[2],
-            x[6] * y[0] + x[7] * y[1] + x[8] * y[2])
-
-
-@jit
 def adjoint(x: tuple, xi: tuple) -> tuple:
     """
     Return vrp(Ad_X mrp(xi)) = vrp(X mrp(xi) X^-1) = (R v + w (ty, -tx), w).

@@ -50,7 +50,7 @@ def field(X: tuple, Xd: tuple, om_d: tuple, delta: np.ndarray, y_ring: np.ndarra
     """
     E = se2.mul(se2.inverse(X), Xd)
     for i in range(y_ring.shape[0]):
-        v = se2.act(E, (y_ring[i, 0], y_ring[i, 1], y_ring[i, 2]))
+        v = vec3.apply(E, (y_ring[i, 0], y_ring[i, 1], y_ring[i, 2]))     # the action X y
         y[i, 0], y[i, 1], y[i, 2] = v[0], v[1], v[2]
     u = th1.law(X, y, delta, S, C, k_p, k_i, weights, y_ref, delta_dot)
     return u, se2.adjoint_inv(Xd, om_d)

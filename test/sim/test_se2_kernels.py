@@ -112,9 +112,9 @@ def test_mat_mul_and_transpose_match_numpy(a, b):
 @SETTINGS
 @given(x=tangents, y=vec3)
 def test_act_matches_se2_act(x, y):
-    """act(X, y) = X y on homogeneous 3-vectors."""
+    """The 3 x 3 product lie.kernels.apply is the action X y on homogeneous 3-vectors."""
     X = se2.exp(np.array(x))
-    _close(k.act(_tup(X), y), se2.act(X, np.array(y)))
+    _close(so3k.apply(_tup(X), y), se2.act(X, np.array(y)))
 
 
 @SETTINGS
