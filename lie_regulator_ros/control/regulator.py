@@ -406,8 +406,8 @@ class SampledRegulator:
         object.__setattr__(self, '_per_dt', {})
         object.__setattr__(self, '_info_off', kernels.state_size(m))
         if fast:
-            object.__setattr__(self, '_fast_step', self._make_fast_step())
-            object.__setattr__(self, 'step', self._fast_step)
+            # The compiled path replaces the step method on this instance (see step).
+            object.__setattr__(self, 'step', self._make_fast_step())
         # Hot-path constants of the numpy path's _output (the config is frozen).
         object.__setattr__(self, '_linear_prediction', cfg.command_prediction == 'linear')
         object.__setattr__(self, '_limit', None if cfg.command_limit is None
@@ -483,9 +483,11 @@ class SampledRegulator:
         y: (nu, n) body measurements; rate: (k,) measured body velocity; dt: control period
         (s) until the next step; attitude: optional externally measured X (n, n) that
         replaces the gyro-propagated estimate.  Returns (command (k,), next state, info).
+
+        This method is the numpy reference; for the SO(3) modes with fast=True,
+        __post_init__ binds the compiled path (:meth:`_make_fast_step`) as the instance's
+        ``step``, which falls back to this method for inputs the kernel refuses.
         """
-        if self._fast:
-            return self._fast_step(state, y, rate, dt, attitude)
         return self._numpy_step(state, y, rate, dt, attitude)
 
     def _make_fast_step(self) -> Callable:

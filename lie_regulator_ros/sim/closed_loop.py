@@ -229,8 +229,7 @@ def _sampled_so3(scenario: Scenario, n: int, dt: float, every: int,
     m, mw = scenario.regulator.internal_model.state_dim, w.size
     nu = scenario.y_ring.shape[0]
     rec = np.full((kernels.record_rows(n, every), 37 + m + mw), np.nan)
-    J = plant._J if rigid else np.eye(3).ravel()
-    J_inv = plant._J_inv if rigid else np.eye(3).ravel()
+    J, J_inv = plant.kernel_inertia
     ref_stacked = ref.magnus_matrices(dt)
     empty = np.zeros((0, 0))
     args = (scenario.y_ring.astype(float), J, J_inv, rigid, cfg.substeps)
@@ -303,7 +302,7 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
                               rate0.reshape(size, 3) if rigid else None,
                               delta0.reshape(size, m), w_of_t, record_every, full_state,
                               progress)
-        t, Z, met, wall, compile_s = run
+        t, w, Z, met, wall, compile_s = run
         T = len(t)
         metrics = {'attitude_error': met[..., 0].reshape((T,) + batch),
                    'rate_error': met[..., 1].reshape((T,) + batch) if rigid else None,
@@ -314,7 +313,7 @@ def _simulate_continuous(scenario: Scenario, duration: float, dt: float,
                               compile_time_s=compile_s)
         states = {'X': Z[..., 0:9].reshape((T,) + batch + (3, 3)),
                   'X_d': Z[..., 9:18].reshape((T,) + batch + (3, 3)),
-                  'w': w_of_t.at(t), 'delta': Z[..., 21:].reshape((T,) + batch + (m,))}
+                  'w': w, 'delta': Z[..., 21:].reshape((T,) + batch + (m,))}
         if rigid:
             states['rate'] = Z[..., 18:21].reshape((T,) + batch + (3,))
         states = {k: np.ascontiguousarray(v) for k, v in states.items()}
@@ -348,7 +347,8 @@ def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
     Integrate N SO(3) trajectories with sim.kernels.continuous_chunk (parallel, compiled).
 
     X0 (N, 3, 3), rate0 (N, 3) or None (kinematic plant), delta0 (N, m).  Returns (t (T,),
-    states (T, N, 21 + m) or None, metrics (T, N, 3), loop wall time, compile time).
+    the exosystem's w (T, m_w), states (T, N, 21 + m) or None, metrics (T, N, 3), loop wall
+    time, compile time).
     """
     reg = scenario.regulator
     meas = reg.measurements
@@ -371,23 +371,19 @@ def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
     T = kernels.record_rows(n, every)
     ks = np.minimum(np.arange(T) * every, n)
     t = ks * dt
-    w_rec = np.ascontiguousarray(w_of_t.at(t))
+    w = np.ascontiguousarray(w_of_t.at(t))
     velocity_at = w_of_t.output(exo_true.C)
-    if w_rec.shape[1] != m:                 # no metric |w - delta| without a matching model
-        w_rec = np.zeros((T, 0))
+    # no metric |w - delta| without a model of the exosystem's dimension
+    w_rec = w if w.shape[1] == m else np.zeros((T, 0))
     met = np.zeros((T, N, 3))
     states = np.zeros((T, N, 21 + m)) if full_state else np.zeros((0, 0, 0))
     consts = (p, refs, stacked, G, y_ring, J, J_inv, rigid, xr_inv)
 
-    def velocities(k0: int, k1: int) -> np.ndarray:
-        # Omega_d at t_k, t_k + dt/2, t_k + dt for the steps k0 .. k1 - 1 (the stage times)
-        return np.ascontiguousarray(velocity_at(kernels.stage_times(k0, max(k1, k0 + 1), dt)))
-
     def stages(k0: int, k1: int, Rd: np.ndarray) -> np.ndarray:
         # the shared reference, integrated once for the batch (sim.kernels.reference_stages)
-        vel = velocities(k0, k1)
         ref = np.empty((k1 - k0 + 1, 4, 9))
-        kernels.reference_stages(Rd, vel[:k1 - k0], dt, ref)
+        kernels.reference_stages(Rd, kernels.stage_velocities(velocity_at, k0, k1, dt), dt,
+                                 ref)
         return ref
 
     def warm() -> None:
@@ -402,7 +398,7 @@ def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
         kernels.continuous_chunk(*consts, ref, w_rec, k0, k1, n, dt, every, Z, met, states)
         Rd = ref[k1 - k0, 0].copy()
     wall = time.perf_counter() - start
-    return t, (states if full_state else None), met, wall, compile_s
+    return t, w, (states if full_state else None), met, wall, compile_s
 
 
 def _generic_continuous(scenario: Scenario, n: int, dt: float, X0: np.ndarray,

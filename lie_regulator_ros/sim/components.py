@@ -118,7 +118,13 @@ class PlantState:
 
 @dataclass(frozen=True, eq=False)
 class SampledPlant:
-    """Plant held at a zero-order-hold command between samples (rigid body or kinematic)."""
+    """
+    Plant held at a zero-order-hold command between samples (rigid body or kinematic).
+
+    ``kernel_inertia``: (J, J^-1) as the compiled plant step reads them (9 floats each,
+    row-major; identities for a kinematic plant), shared by the plant node and the sampled
+    simulator so that both step the same numbers.
+    """
 
     config: PlantConfig
     group: MatrixLieGroup
@@ -130,10 +136,9 @@ class SampledPlant:
         # SO(3): the compiled steps of sim.kernels (one vehicle per call, the plant node's
         # hot path).
         object.__setattr__(self, '_so3', self.group.name == 'SO3')
-        if body is not None:
-            object.__setattr__(self, '_J', np.ascontiguousarray(body.J.ravel(), dtype=float))
-            object.__setattr__(self, '_J_inv',
-                               np.ascontiguousarray(body.J_inv.ravel(), dtype=float))
+        object.__setattr__(self, 'kernel_inertia', (_NO_INERTIA, _NO_INERTIA) if body is None
+                           else (np.ascontiguousarray(body.J.ravel(), dtype=float),
+                                 np.ascontiguousarray(body.J_inv.ravel(), dtype=float)))
 
     def warm_up(self, dt: float) -> float:
         """Compile or load the plant's kernels (a measurement and a step); time in s."""
@@ -206,12 +211,10 @@ class SampledPlant:
             rate = state.rate.tolist()
             if len(rate) == 3 and math.isfinite(sum(v) + sum(rate) + dt) and dt > 0.0:
                 X_n, rate_n = np.empty((3, 3)), np.empty(3)
-                rigid = self.body is not None
                 kernels.plant_step(np.ascontiguousarray(state.X, dtype=float).reshape(9),
-                                   np.array(rate), np.array(v), float(dt),
-                                   self._J if rigid else _NO_INERTIA,
-                                   self._J_inv if rigid else _NO_INERTIA,
-                                   self.config.substeps, rigid, X_n.reshape(9), rate_n)
+                                   np.array(rate), np.array(v), float(dt), *self.kernel_inertia,
+                                   self.config.substeps, self.body is not None,
+                                   X_n.reshape(9), rate_n)
                 return PlantState(state.t + dt, X_n, rate_n)
         if self.body is not None:
             R, rate = step_rigid_body(state.X, state.rate, command, dt, self.body,

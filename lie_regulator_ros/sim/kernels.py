@@ -35,15 +35,25 @@ def record_rows(n: int, every: int) -> int:
     return n // every + 1 + (1 if n % every else 0)
 
 
-def stage_times(k0: int, k1: int, dt: float) -> np.ndarray:
-    """
-    Return the RKMK4 stage times t_k, t_k + dt/2, t_k + dt of the steps k0 .. k1 - 1.
+#: Steps of stage velocities built per numpy call (bounds the complex temporaries).
+_VELOCITY_CHUNK = 4096
 
-    Shape (k1 - k0, 3); t_k = k dt and t_k + dt as the step computes them (not (k + 1) dt),
-    so the reference velocity is evaluated at the same floats as a stage-by-stage loop.
+
+def stage_velocities(velocity_at, k0: int, k1: int, dt: float) -> np.ndarray:
     """
-    tk = np.arange(k0, k1) * dt
-    return np.stack([tk, tk + 0.5 * dt, tk + dt], axis=1)
+    Return Omega_d at the RKMK4 stage times t_k, t_k + dt/2, t_k + dt of steps k0 .. k1 - 1.
+
+    velocity_at(times) is the exact reference velocity C w(t) (e.g.
+    ``closed_loop._ExactExosystemState.output(C)``); shape (k1 - k0, 3, k), C-contiguous.
+    t_k = k dt and t_k + dt as a step computes them (not (k + 1) dt), so the velocity is
+    evaluated at the same floats as a stage-by-stage loop.
+    """
+    def at(a: int, b: int) -> np.ndarray:
+        tk = np.arange(a, b) * dt
+        return velocity_at(np.stack([tk, tk + 0.5 * dt, tk + dt], axis=1))
+
+    parts = [at(a, min(k1, a + _VELOCITY_CHUNK)) for a in range(k0, k1, _VELOCITY_CHUNK)]
+    return np.ascontiguousarray(np.concatenate(parts) if parts else at(k0, k0))
 
 
 @jit(inline=True)

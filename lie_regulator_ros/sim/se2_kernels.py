@@ -32,8 +32,6 @@ from ..lie.jit import jit
 from . import kernels as sim_kernels
 
 _SIXTH = 1.0 / 6.0
-#: Steps of stage velocities built per numpy call (bounds the complex temporaries).
-_VELOCITY_CHUNK = 4096
 
 
 @jit(inline=True)
@@ -142,21 +140,6 @@ def continuous_run(x: np.ndarray, xd: np.ndarray, delta: np.ndarray, vel: np.nda
     vec3.write(xd, 0, Xd)
 
 
-def stage_velocities(velocity_at, k0: int, k1: int, dt: float) -> np.ndarray:
-    """
-    Return Omega_d = C_true w(t) at t_k, t_k + dt/2, t_k + dt for k = k0 .. k1 - 1.
-
-    The three stage times of the RKMK4 step k (eq. ExoSystem, w(t) exact: velocity_at is
-    ``closed_loop._ExactExosystemState.output(C)``); shape (k1 - k0, 3, 3), C-contiguous,
-    built in chunks of :data:`_VELOCITY_CHUNK` steps.
-    """
-    out = np.empty((k1 - k0, 3, 3))
-    for a in range(k0, k1, _VELOCITY_CHUNK):
-        b = min(k1, a + _VELOCITY_CHUNK)
-        out[a - k0:b - k0] = velocity_at(sim_kernels.stage_times(a, b, dt))
-    return out
-
-
 def simulate_se2(scenario: Scenario, n: int, dt: float, X0: np.ndarray, X_d0: np.ndarray,
                  delta0: np.ndarray, w_of_t, record_every: int
                  ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float]:
@@ -201,13 +184,13 @@ def simulate_se2(scenario: Scenario, n: int, dt: float, X0: np.ndarray, X_d0: np
 
     def warm() -> None:
         # the same argument types on copies: compiles (or loads) before the clock starts
-        vel1 = stage_velocities(velocity_at, 0, 1, h)
+        vel1 = sim_kernels.stage_velocities(velocity_at, 0, 1, h)
         continuous_run(X0[0].copy(), X_d0[0].copy(), delta0[0].copy(), vel1, h, 1, every,
                        *consts, np.empty((2, 9)), np.empty((2, 9)), np.empty((2, m)))
 
     compile_s = jit_mod.timed(warm)
     start = time.perf_counter()
-    vel = stage_velocities(velocity_at, 0, n, h)
+    vel = sim_kernels.stage_velocities(velocity_at, 0, n, h)
     rec_x = np.empty((T, N, 9))
     rec_xd = np.empty((T, N, 9))
     rec_delta = np.empty((T, N, m))
