@@ -27,7 +27,7 @@ from .control.regulator import RegulatorConfig
 from .control.theorem1 import Gains
 from .lie.base import MatrixLieGroup
 
-SECTIONS = ('exosystem', 'regulator', 'plant', 'simulation')
+SECTIONS = ('exosystem', 'regulator', 'plant', 'simulation', 'direction_sensor')
 SHARED = '/**'
 INF = float('inf')
 
@@ -163,6 +163,29 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         _p('max_rate', 'double', 100.0,
            'a measured |angular velocity| above this (rad/s) is rejected', low=0.0,
            low_open=True, high=1e6),
+        _p('attitude_source', 'string', 'gyro',
+           "gyro: propagate the attitude from the measured rates, starting at "
+           "vehicle_initial_attitude; estimator: the vehicle estimator's attitude (see "
+           "attitude_topic_type), aligned by stamp with the rate; no X(0) needed",
+           choices=('gyro', 'estimator')),
+        _p('attitude_topic_type', 'string', 'imu',
+           'attitude_source estimator: imu (sensor_msgs/Imu.orientation on imu, used when '
+           'orientation_covariance[0] != -1, REP 145), quaternion '
+           '(geometry_msgs/QuaternionStamped on attitude) or odometry (nav_msgs/Odometry '
+           'on odom, pose.pose.orientation)', choices=('imu', 'quaternion', 'odometry')),
+        _p('estimator_gain', 'double', 1.0,
+           "attitude_source estimator: fraction kappa of the way from the gyro-propagated "
+           "attitude to the estimate taken each period (1: the estimate as is; < 1: a "
+           "complementary filter averaging the estimate's white error over ~dt/kappa)",
+           low=0.0, low_open=True, high=1.0),
+        _p('disturbance_estimate', 'bool', False,
+           'backstepping: estimate a constant body-frame disturbance torque d_hat '
+           "(d_hat' = k_gamma Omega~) and subtract it from the torque"),
+        _p('k_gamma', 'double', 1.0, 'adaptation gain k_gamma of the disturbance estimate',
+           low=0.0, low_open=True, high=1e6),
+        _p('disturbance_limit', 'double_array', [],
+           'per-axis bound |d_hat_a| <= limit_a (N m) of the disturbance estimate, 3 '
+           'values; empty = none', low=0.0, low_open=True, allow_inf=True),
         _p('lockstep_deadline', 'double', 0.1,
            'ROS regulator node, lockstep: wall time (s) from the first message of a step '
            'until the step is decided with the inputs at hand (lost messages)', low=0.0,
@@ -183,6 +206,31 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
         _p('rate_noise_std', 'double', 0.0, 'std of Gaussian gyro noise (rad/s)',
            low=0.0, high=100.0),
         _p('noise_seed', 'integer', 0, 'seed of the measurement noise', low=0, high=2**31 - 1),
+        _p('gyro_bias', 'double_array', [0.0, 0.0, 0.0],
+           'constant gyro bias (rad/s), 3 values, in the raw rate', low=-10.0, high=10.0),
+        _p('gyro_bias_random_walk', 'double', 0.0,
+           'gyro bias random walk (rad/s/sqrt(s)), per axis', low=0.0, high=10.0),
+        _p('estimator', 'bool', False,
+           "the vehicle has an attitude estimator: imu carries its attitude "
+           "(orientation) and bias-corrected rates, imu/data_raw the raw gyro"),
+        _p('estimator_attitude_noise_deg', 'double', 0.0,
+           "std (deg, per axis) of the estimator attitude's white error", low=0.0,
+           high=180.0),
+        _p('estimator_attitude_drift', 'double', 0.0,
+           "random-walk rate (deg/sqrt(s), per axis) of the estimator attitude's slow "
+           'error', low=0.0, high=100.0),
+        _p('estimator_rate_bias', 'double_array', [0.0, 0.0, 0.0],
+           'residual bias (rad/s, 3 values) of the estimator\'s bias-corrected rates',
+           low=-10.0, high=10.0),
+        _p('imu_rate_multiple', 'integer', 1,
+           'IMU samples per control period (the IMU may run faster than the control loop)',
+           low=1, high=1000),
+        _p('disturbance_torque', 'double_array', [0.0, 0.0, 0.0],
+           'constant body-frame disturbance torque d (N m, 3 values) on the rigid body',
+           low=-1e6, high=1e6),
+        _p('publish_directions', 'bool', True,
+           'ROS plant node: publish measurements/direction_<i> from the true attitude (a '
+           'direct sensor); false when direction_sensor_node computes them'),
         _p('duration', 'double', 0.0,
            'ROS plant node: stop after this simulated time (s); 0 = run until shut down',
            low=0.0, high=1e7),
@@ -206,6 +254,23 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
            'control_period, as the ROS node does', choices=('continuous', 'sampled')),
         _p('dt', 'double', 0.0, 'integration step (s) of continuous mode; 0 = control_period',
            low=0.0, high=1.0),
+    ),
+    'direction_sensor': (
+        _p('attitude_topic_type', 'string', 'imu',
+           "the vehicle estimator's attitude: imu (sensor_msgs/Imu.orientation on imu, "
+           'used when orientation_covariance[0] != -1, REP 145), quaternion '
+           '(geometry_msgs/QuaternionStamped on attitude) or odometry (nav_msgs/Odometry '
+           'on odom, pose.pose.orientation; child_frame_id must be body_frame)',
+           choices=('imu', 'quaternion', 'odometry')),
+        _p('direction_noise_std', 'double', 0.0,
+           'std of Gaussian noise added to each published direction', low=0.0, high=10.0),
+        _p('noise_seed', 'integer', 0, 'seed of the direction noise', low=0, high=2**31 - 1),
+        _p('body_frame', 'string', 'base_link',
+           'frame_id of the published directions (and required of the Imu frame and the '
+           'Odometry child_frame_id; empty = not checked)'),
+        _p('max_age', 'double', 0.05,
+           'realtime: the newest reference direction is used if its stamp is within this '
+           '(s) of the attitude stamp', low=0.0, low_open=True, high=3600.0),
     ),
 }
 
@@ -412,7 +477,28 @@ def build_regulator(values: dict) -> RegulatorConfig:
         measurements=meas, group=group, law=values['law'],
         command_prediction=values['command_prediction'],
         inertia=_inertia('regulator.inertia', values['inertia']),
-        command_limit=command_limit(values), anti_windup=values.get('anti_windup', True))
+        command_limit=command_limit(values), anti_windup=values.get('anti_windup', True),
+        disturbance_estimate=values['disturbance_estimate'] and _backstepping(values),
+        k_gamma=values['k_gamma'], estimator_gain=values['estimator_gain'],
+        disturbance_limit=_three('regulator.disturbance_limit', values['disturbance_limit'],
+                                 empty_ok=True))
+
+
+def _backstepping(values: dict) -> bool:
+    if values['mode'] != 'backstepping':
+        raise ValueError(f"regulator.disturbance_estimate: needs mode backstepping (a torque "
+                         f"input), got mode {values['mode']!r}")
+    return True
+
+
+def _three(where: str, flat: Sequence[float], empty_ok: bool = False) -> Optional[np.ndarray]:
+    """Return 3 values as an array (None for an empty list when empty_ok)."""
+    if empty_ok and len(flat) == 0:
+        return None
+    if len(flat) != 3:
+        raise ValueError(f'{where}: expected 3 values (one per axis)'
+                         + (' or none' if empty_ok else '') + f', got {len(flat)}')
+    return np.asarray(flat, dtype=float)
 
 
 def command_limit(values: dict) -> Optional[np.ndarray]:
@@ -455,8 +541,14 @@ class PlantConfig:
     """
     True plant: model 'rigid_body' | 'kinematic', inertia J (3, 3), X(0), rate(0), noise.
 
-    initial_pose is the vehicle's X(0) (shared with the regulator, which is assumed to know
-    its initial attitude and then propagates it from the measured rates).
+    initial_pose is the vehicle's X(0) (shared with a gyro-propagating regulator, which
+    then propagates it from the measured rates).  The sensors (:mod:`.sim.sensors`): gyro
+    bias (constant plus random walk, rad/s and rad/s/sqrt(s)), gyro noise rate_noise_std,
+    and with `estimator` an attitude estimate R exp(eps) whose error eps is white (std
+    estimator_attitude_noise, rad) plus a random walk (estimator_attitude_drift,
+    rad/sqrt(s)), with bias-corrected rates (residual bias estimator_rate_bias);
+    imu_rate_multiple IMU samples per control period; disturbance_torque: a constant
+    body-frame torque d added to the command (rigid body).
     """
 
     model: str
@@ -467,6 +559,22 @@ class PlantConfig:
     direction_noise_std: float
     rate_noise_std: float
     noise_seed: int
+    gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_bias_random_walk: float = 0.0
+    estimator: bool = False
+    estimator_attitude_noise: float = 0.0
+    estimator_attitude_drift: float = 0.0
+    estimator_rate_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    imu_rate_multiple: int = 1
+    disturbance_torque: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def has_sensor_errors(self) -> bool:
+        """Return whether any gyro bias or estimator error is configured."""
+        return bool(np.any(self.gyro_bias != 0.0) or self.gyro_bias_random_walk > 0.0
+                    or (self.estimator and (self.estimator_attitude_noise > 0.0
+                                            or self.estimator_attitude_drift > 0.0
+                                            or np.any(self.estimator_rate_bias != 0.0))))
 
 
 def build_plant(values: dict, regulator_mode: str) -> PlantConfig:
@@ -480,13 +588,27 @@ def build_plant(values: dict, regulator_mode: str) -> PlantConfig:
     rate = np.asarray(values['initial_rate'], dtype=float)
     if model == 'rigid_body' and rate.shape != (3,):
         raise ValueError(f'plant.initial_rate: expected 3 values, got {rate.size}')
+    disturbance = _three('plant.disturbance_torque', values['disturbance_torque'])
+    if model != 'rigid_body' and np.any(disturbance != 0.0):
+        raise ValueError(f'plant.disturbance_torque: only for a rigid_body plant (model is '
+                         f'{model})')
     return PlantConfig(model=model, inertia=_inertia('plant.inertia', values['inertia']),
                        initial_pose=vehicle_initial_pose(values),
                        initial_rate=rate if model == 'rigid_body' else np.zeros(0),
                        substeps=values['integrator_substeps'],
                        direction_noise_std=values['direction_noise_std'],
                        rate_noise_std=values['rate_noise_std'],
-                       noise_seed=values['noise_seed'])
+                       noise_seed=values['noise_seed'],
+                       gyro_bias=_three('plant.gyro_bias', values['gyro_bias']),
+                       gyro_bias_random_walk=values['gyro_bias_random_walk'],
+                       estimator=values['estimator'],
+                       estimator_attitude_noise=math.radians(
+                           values['estimator_attitude_noise_deg']),
+                       estimator_attitude_drift=math.radians(values['estimator_attitude_drift']),
+                       estimator_rate_bias=_three('plant.estimator_rate_bias',
+                                                  values['estimator_rate_bias']),
+                       imu_rate_multiple=values['imu_rate_multiple'],
+                       disturbance_torque=disturbance)
 
 
 @dataclass(frozen=True, eq=False)
@@ -560,6 +682,12 @@ def build_scenario(name: str, values: dict[str, dict[str, Any]]) -> Scenario:
     if plant.model == 'kinematic' and reg.mode == 'backstepping':
         raise ValueError("plant.model: kinematic takes a velocity; regulator.mode "
                          "'backstepping' outputs a torque")
+    if values['regulator']['attitude_source'] == 'estimator' and not plant.estimator:
+        raise ValueError('regulator.attitude_source: estimator needs a vehicle with an '
+                         'estimator; set plant.estimator: true (or attitude_source: gyro)')
+    if values['regulator']['attitude_source'] == 'estimator' and reg.group.name != 'SO3':
+        raise ValueError(f'regulator.attitude_source: estimator needs group SO3 (group is '
+                         f'{reg.group.name})')
     sim = values['simulation']
     period = values['regulator']['control_period']
     return Scenario(

@@ -20,7 +20,8 @@ Layouts (all float64 arrays, so that one call carries everything):
   have at most three non-zeros per row, so a product costs 3 (6 + m) instead of (6 + m) m;
 * the regulator state (:func:`state_size`, m = the rows of ``stacked`` less 6): delta (m),
   attitude (9, row-major), last rate (3), last command (3), steps, has-last-rate,
-  has-last-command (a longer buffer is read up to there);
+  has-last-command, the disturbance estimate d_hat (3) (a longer buffer is read up to
+  there);
 * a step's output (:func:`output_size`): the next state, then the command (3), the cost,
   Omega~ (3), Omega^c (3), saturated, held, defined (Omega~ and Omega^c are: backstepping,
   no hold) (:data:`INFO_SIZE` after the state);
@@ -39,7 +40,11 @@ from ..lie.jit import jit
 BACKSTEPPING, C_SIGMA, C_GAMMA, C_BETA, K_P, K_I, K_D = 0, 1, 2, 3, 4, 5, 6
 CONING, LINEAR_PREDICTION, ANTI_WINDUP, HAS_LIMIT, LIMIT, INERTIA, CC = 7, 8, 9, 10, 11, 14, 23
 NU, M, KS = 32, 33, 34
-P_SIZE = 35
+#: disturbance estimate: on/off, k_gamma, per-axis bound (3; inf = none)
+DISTURBANCE, K_GAMMA, D_LIMIT = 35, 36, 37
+#: the estimator attitude's weight kappa in the attitude used (:func:`measured_attitude`)
+ESTIMATOR_GAIN = 40
+P_SIZE = 41
 #: Entries of a step's output after the next state: command 3, cost, Omega~ 3, Omega^c 3,
 #: saturated, held.
 INFO_SIZE = 13
@@ -52,13 +57,13 @@ TAGS = 3
 @jit
 def state_size(m: int) -> int:
     """Return the length of the SO(3) regulator state (no tags) for an internal model m."""
-    return m + 18
+    return m + 21
 
 
 @jit
 def output_size(m: int) -> int:
     """Return the length of a step's output buffer: state, info block and layout tags."""
-    return m + 18 + INFO_SIZE + TAGS
+    return m + 21 + INFO_SIZE + TAGS
 
 
 @jit(inline=True)
@@ -72,13 +77,13 @@ def write_tags(out: np.ndarray, m: int) -> None:
 def tags_ok(state: np.ndarray, m: int) -> bool:
     """Return whether `state` is an SO(3) state buffer of internal-model dimension m."""
     e = state.shape[0]
-    return (e >= m + 18 + TAGS and state[e - 3] == m and state[e - 2] == 3.0
+    return (e >= m + 21 + TAGS and state[e - 3] == m and state[e - 2] == 3.0
             and state[e - 1] == 3.0)
 
 
 @jit(inline=True)
 def law(p: np.ndarray, refs: np.ndarray, R: tuple, y: np.ndarray, rate: tuple,
-        D: tuple, cs: tuple, learn: bool) -> tuple:
+        D: tuple, cs: tuple, learn: bool, dh: tuple) -> tuple:
     """
     Evaluate Proposition 3 (backstepping) or Proposition 2 (kinematic) at one instant.
 
@@ -93,7 +98,8 @@ def law(p: np.ndarray, refs: np.ndarray, R: tuple, y: np.ndarray, rate: tuple,
     * backstepping (eqs. SO3-BS-Gamma, SO3-BS-Beta with the coefficients (c_sigma,
       c_gamma, c_beta) of :data:`.so3.LAW_COEFFICIENTS`): beta = k_I/2 R (sigma + c_beta k_p
       M^T J Omega~), Delta' = cs + 2 C C^T beta, Gamma = Omega x J Omega + J (R^T Delta' -
-      Omega x R^T Delta + c_gamma k_p M (Omega~ + alpha)) + c_sigma sigma - k_D Omega~.
+      Omega x R^T Delta + c_gamma k_p M (Omega~ + alpha)) + c_sigma sigma - k_D Omega~ - dh,
+      dh the disturbance estimate d_hat (:func:`disturbance_update`; zeros when off).
 
     Returns (command, beta, Omega^c, Omega~, cost = 1/2 sum w |y^r - y|^2).
     """
@@ -166,9 +172,12 @@ def law(p: np.ndarray, refs: np.ndarray, R: tuple, y: np.ndarray, rate: tuple,
     jo1 = j[3] * o0 + j[4] * o1 + j[5] * o2
     jo2 = j[6] * o0 + j[7] * o1 + j[8] * o2
     csg, kd = p[C_SIGMA], p[K_D]
-    torque = (o1 * jo2 - o2 * jo1 + j[0] * u0 + j[1] * u1 + j[2] * u2 + csg * s0 - kd * x0,
-              o2 * jo0 - o0 * jo2 + j[3] * u0 + j[4] * u1 + j[5] * u2 + csg * s1 - kd * x1,
-              o0 * jo1 - o1 * jo0 + j[6] * u0 + j[7] * u1 + j[8] * u2 + csg * s2 - kd * x2)
+    torque = (o1 * jo2 - o2 * jo1 + j[0] * u0 + j[1] * u1 + j[2] * u2 + csg * s0 - kd * x0
+              - dh[0],
+              o2 * jo0 - o0 * jo2 + j[3] * u0 + j[4] * u1 + j[5] * u2 + csg * s1 - kd * x1
+              - dh[1],
+              o0 * jo1 - o1 * jo0 + j[6] * u0 + j[7] * u1 + j[8] * u2 + csg * s2 - kd * x2
+              - dh[2])
     return torque, (be0, be1, be2), oc, (x0, x1, x2), 0.5 * cost
 
 
@@ -241,6 +250,25 @@ def coning_increment(a: tuple, b: tuple, dt: float, coning: bool) -> tuple:
     return (dt * b[0], dt * b[1], dt * b[2])
 
 
+@jit(inline=True)
+def disturbance_update(p: np.ndarray, dh: tuple, rate_error: tuple, dt: float,
+                       innovate: bool) -> tuple:
+    """
+    Return d_hat after one period: d_hat + dt k_gamma Omega~, clamped per axis to +-limit.
+
+    The exact ZOH update of d_hat' = k_gamma Omega~ (docs/derivations.md, "Constant
+    disturbance torque") with Omega~ held over the period; not innovated while the command
+    saturates (anti-windup) or on a hold; zeros when the estimate is off.
+    """
+    if p[DISTURBANCE] == 0.0:
+        return (0.0, 0.0, 0.0)
+    g = dt * p[K_GAMMA] if innovate else 0.0
+    l0, l1, l2 = p[D_LIMIT], p[D_LIMIT + 1], p[D_LIMIT + 2]
+    return (min(max(dh[0] + g * rate_error[0], -l0), l0),
+            min(max(dh[1] + g * rate_error[1], -l1), l1),
+            min(max(dh[2] + g * rate_error[2], -l2), l2))
+
+
 @jit
 def propagate(p: np.ndarray, m: int, state: np.ndarray, rate: tuple, dt: float) -> tuple:
     """Gyro attitude estimate R_k = R_{k-1} exp(increment) (module regulator, item 1)."""
@@ -251,11 +279,32 @@ def propagate(p: np.ndarray, m: int, state: np.ndarray, rate: tuple, dt: float) 
     return so3.mul(R, so3.exp(inc[0], inc[1], inc[2]))
 
 
+@jit(inline=True)
+def measured_attitude(p: np.ndarray, m: int, state: np.ndarray, Rm: tuple, rate: tuple,
+                      dt: float) -> tuple:
+    """
+    Return the attitude a step uses given an estimator's attitude Rm.
+
+    kappa = 1 (or the first step: initialised from the first estimate): Rm itself; 0 <
+    kappa < 1: a complementary filter, the gyro propagation R_p of :func:`propagate`
+    corrected by the fraction kappa of the way to Rm, R_p exp(kappa log(R_p^T Rm)): the
+    estimator's white error is averaged over about dt / kappa, its slow error kept
+    (docs/derivations.md, "Attitude from an estimator").
+    """
+    kappa = p[ESTIMATOR_GAIN]
+    if kappa >= 1.0 or state[m + 16] == 0.0:
+        return Rm
+    Rp = propagate(p, m, state, rate, dt)
+    e = so3.log(so3.mul(so3.transpose(Rp), Rm))
+    return so3.mul(Rp, so3.exp(kappa * e[0], kappa * e[1], kappa * e[2]))
+
+
 @jit
 def hold(p: np.ndarray, stacked: np.ndarray, state: np.ndarray, rate: np.ndarray, dt: float,
          out: np.ndarray) -> None:
     """
-    Safe step: zero command, delta+ = Phi delta (no innovation), gyro attitude propagated.
+    Safe step: zero command, delta+ = Phi delta and d_hat kept (no innovation), gyro
+    attitude propagated.
 
     The attitude is propagated with `rate` if it is finite, else with the last rate; the
     last command is forgotten (no extrapolation across a hold).
@@ -277,7 +326,8 @@ def hold(p: np.ndarray, stacked: np.ndarray, state: np.ndarray, rate: np.ndarray
     out[m + 15] = state[m + 15] + 1.0
     out[m + 16] = 1.0 if has_rate else 0.0
     out[m + 17] = 0.0
-    n = m + 18
+    so3.write(out, m + 18, so3.read3(state, m + 18))       # d_hat held, not innovated
+    n = m + 21
     for k in range(INFO_SIZE):
         out[n + k] = 0.0
     out[n + COST] = math.nan
@@ -356,7 +406,7 @@ def node_step_ext(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np
     p, refs, stacked, G = unpack(consts)
     m = stacked.shape[0] - 6
     if (y.shape[0] != refs.shape[0] or y.shape[1] != 3 or rate.shape[0] != 3
-            or not tags_ok(state, m) or out.shape[0] != m + 18 + INFO_SIZE + TAGS
+            or not tags_ok(state, m) or out.shape[0] != m + 21 + INFO_SIZE + TAGS
             or (attitude.shape[0] != 0 and attitude.shape[0] != 9)
             or (feed.shape[0] != 0 and feed.shape[0] != 6)):
         return -1
@@ -370,7 +420,7 @@ def node_hold(consts: np.ndarray, state: np.ndarray, rate: np.ndarray, dt: float
     p, _, stacked, _ = unpack(consts)
     m = stacked.shape[0] - 6
     if (rate.shape[0] != 3 or not tags_ok(state, m)
-            or out.shape[0] != m + 18 + INFO_SIZE + TAGS):
+            or out.shape[0] != m + 21 + INFO_SIZE + TAGS):
         return -1
     hold(p, stacked, state, rate, dt, out)
     return 0
@@ -391,7 +441,7 @@ def step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
     m = stacked.shape[0] - 6
     om = so3.read3(rate, 0)
     if attitude.shape[0] == 9:
-        R = so3.read9(attitude, 0)
+        R = measured_attitude(p, m, state, so3.read9(attitude, 0), om, dt)
     else:
         R = propagate(p, m, state, om, dt)
     feedforward = feed.shape[0] == 6
@@ -399,24 +449,31 @@ def step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
         D, cs = so3.read3(feed, 0), so3.read3(feed, 3)
     else:
         D, cs = model_rows(stacked, state[:m])
-    command, beta, omega_c, rate_error, cost = law(p, refs, R, y, om, D, cs, not feedforward)
+    # d_hat: the feedforward baseline neither uses nor learns it
+    dh = (0.0, 0.0, 0.0) if feedforward else so3.read3(state, m + 18)
+    command, beta, omega_c, rate_error, cost = law(p, refs, R, y, om, D, cs, not feedforward,
+                                                   dh)
     if not math.isfinite(command[0] + command[1] + command[2] + beta[0] + beta[1] + beta[2]):
         hold(p, stacked, state, rate, dt, out)
         return False
     sent, saturated = command_output(p, command, state, m)
+    innovate = not (saturated and p[ANTI_WINDUP] != 0.0)
     if feedforward:
         for k in range(m):
             out[k] = state[k]
     else:
-        model_update(stacked, G, state[:m], beta, not (saturated and p[ANTI_WINDUP] != 0.0),
-                     out)
+        model_update(stacked, G, state[:m], beta, innovate, out)
+    if feedforward:
+        so3.write(out, m + 18, so3.read3(state, m + 18))
+    else:
+        so3.write(out, m + 18, disturbance_update(p, dh, rate_error, dt, innovate))
     so3.write(out, m, R)
     so3.write(out, m + 9, om)
     so3.write(out, m + 12, command)
     out[m + 15] = state[m + 15] + 1.0
     out[m + 16] = 1.0
     out[m + 17] = 1.0
-    n = m + 18
+    n = m + 21
     so3.write(out, n + CMD, sent)
     out[n + COST] = cost
     so3.write(out, n + RATE_ERR, rate_error)

@@ -46,7 +46,14 @@ class RegulatorConfig:
     anti_windup: skip the internal-model innovation while the command saturates;
     command_prediction: 'linear' sends u_k + (u_k - u_{k-1})/2, the law extrapolated to the
     middle of the hold period (removes the half-period delay of the zero-order hold to
-    first order; docs/derivations.md), 'none' sends u_k.
+    first order; docs/derivations.md), 'none' sends u_k;
+    disturbance_estimate (backstepping only): estimate a constant body-frame torque d_hat,
+    d_hat' = k_gamma Omega~, subtracted from the torque (:mod:`.so3`), each axis bounded by
+    disturbance_limit (None: no bound) and not innovated while the command saturates when
+    anti_windup is on; estimator_gain kappa in (0, 1]: with an externally measured
+    attitude (an estimator's), the step uses the gyro propagation corrected by the
+    fraction kappa towards it (1: the measured attitude as is; :meth:`SampledRegulator.
+    measured_attitude`).
     """
 
     mode: str
@@ -60,6 +67,10 @@ class RegulatorConfig:
     command_limit: Optional[np.ndarray] = None
     anti_windup: bool = True
     command_prediction: str = 'linear'
+    disturbance_estimate: bool = False
+    k_gamma: float = 0.0
+    disturbance_limit: Optional[np.ndarray] = None
+    estimator_gain: float = 1.0
 
     def __post_init__(self) -> None:
         """Validate the mode/law/group combination and dimensions."""
@@ -101,6 +112,22 @@ class RegulatorConfig:
                                  f'got {limit.tolist()}')
             object.__setattr__(self, 'command_limit',
                                None if np.all(np.isinf(limit)) else limit)
+        if self.disturbance_estimate:
+            if self.mode != 'backstepping':
+                raise ValueError(f"disturbance_estimate: needs mode 'backstepping' (a torque "
+                                 f'input), got mode {self.mode!r}')
+            if not (math.isfinite(self.k_gamma) and self.k_gamma > 0.0):
+                raise ValueError(f'k_gamma: must be finite and > 0 with the disturbance '
+                                 f'estimate on, got {self.k_gamma}')
+        if not (0.0 < self.estimator_gain <= 1.0):
+            raise ValueError(f'estimator_gain: must be > 0 and <= 1, got {self.estimator_gain}')
+        if self.disturbance_limit is not None:
+            dl = np.broadcast_to(np.asarray(self.disturbance_limit, dtype=float), (3,)).copy()
+            if np.any(np.isnan(dl)) or np.any(dl <= 0.0):
+                raise ValueError(f'disturbance_limit: each axis must be > 0 (inf for none), '
+                                 f'got {dl.tolist()}')
+            object.__setattr__(self, 'disturbance_limit',
+                               None if np.all(np.isinf(dl)) else dl)
 
     @property
     def command_dim(self) -> int:
@@ -115,21 +142,24 @@ class RegulatorState:
     delta: (m,) internal model state; attitude: (n, n) the regulator's estimate of X at the
     last step; last_rate: (k,) measured velocity at the last step (None before the first);
     last_command: (k,) the law's output at the last step (before prediction and saturation;
-    None before the first and after a hold); steps: number of steps taken.
+    None before the first and after a hold); steps: number of steps taken; disturbance:
+    (k,) the disturbance estimate d_hat (zeros unless the estimate is on).
 
     The values live in one float64 buffer, laid out as the compiled SO(3) step reads and
     writes it (:mod:`.kernels`): delta, attitude (row-major), last rate, last command,
-    steps, has-last-rate, has-last-command, and the layout tags (m, n, k) at its end.  A
+    steps, has-last-rate, has-last-command, disturbance, and the layout tags (m, n, k) at
+    its end.  A
     compiled step therefore returns its next state without copying; the fields are
     read-only views.
     """
 
     __slots__ = ('_buf',)
-    _FIELDS = ('delta', 'attitude', 'last_rate', 'steps', 'last_command')
+    _FIELDS = ('delta', 'attitude', 'last_rate', 'steps', 'last_command', 'disturbance')
 
     def __init__(self, delta: np.ndarray, attitude: np.ndarray,
                  last_rate: Optional[np.ndarray] = None, steps: int = 0,
-                 last_command: Optional[np.ndarray] = None, *,
+                 last_command: Optional[np.ndarray] = None,
+                 disturbance: Optional[np.ndarray] = None, *,
                  velocity_dim: Optional[int] = None) -> None:
         """Pack the fields (velocity_dim k: from the rates, else 3 for 3 x 3 attitudes)."""
         d = np.asarray(delta, dtype=float).ravel()
@@ -144,7 +174,7 @@ class RegulatorState:
         if k is None:
             k = 3 if n == 3 else n * n
         m = d.size
-        buf = np.zeros(m + n * n + 2 * k + 3 + kernels.TAGS)
+        buf = np.zeros(m + n * n + 3 * k + 3 + kernels.TAGS)
         buf[:m] = d
         buf[m:m + n * n] = X.ravel()
         o = m + n * n
@@ -156,6 +186,11 @@ class RegulatorState:
                 buf[i:i + k] = a
                 buf[flag] = 1.0
         buf[o + 2 * k] = float(steps)
+        if disturbance is not None:
+            a = np.asarray(disturbance, dtype=float).ravel()
+            if a.size != k:
+                raise ValueError(f'disturbance: expected {k} components, got {a.size}')
+            buf[o + 2 * k + 3:o + 3 * k + 3] = a
         buf[-3:] = m, n, k
         self._buf = buf
 
@@ -199,6 +234,13 @@ class RegulatorState:
         return self._view(o + k, o + 2 * k) if self._buf[o + 2 * k + 2] != 0.0 else None
 
     @property
+    def disturbance(self) -> np.ndarray:
+        """Return the disturbance estimate d_hat, (k,)."""
+        m, n, k = self._layout
+        o = m + n * n + 2 * k + 3
+        return self._view(o, o + k)
+
+    @property
     def steps(self) -> int:
         """Return the number of steps taken."""
         m, n, k = self._layout
@@ -226,8 +268,10 @@ class RegulatorState:
         return f'RegulatorState({inner})'
 
 
-def _state_from_fields(delta, attitude, last_rate, steps, last_command, k) -> RegulatorState:
-    return RegulatorState(delta, attitude, last_rate, steps, last_command, velocity_dim=k)
+def _state_from_fields(delta, attitude, last_rate, steps, last_command, disturbance,
+                       k) -> RegulatorState:
+    return RegulatorState(delta, attitude, last_rate, steps, last_command, disturbance,
+                          velocity_dim=k)
 
 
 class StepInfo:
@@ -353,6 +397,11 @@ def pack_params(cfg: RegulatorConfig) -> np.ndarray:
     p[kernels.INERTIA:kernels.INERTIA + 9] = cfg.inertia.ravel()
     C = cfg.internal_model.C
     p[kernels.CC:kernels.CC + 9] = (2.0 * C @ C.T).ravel()
+    p[kernels.ESTIMATOR_GAIN] = cfg.estimator_gain
+    p[kernels.DISTURBANCE] = cfg.disturbance_estimate
+    p[kernels.K_GAMMA] = cfg.k_gamma
+    p[kernels.D_LIMIT:kernels.D_LIMIT + 3] = (math.inf if cfg.disturbance_limit is None
+                                              else cfg.disturbance_limit)
     return p
 
 
@@ -474,6 +523,22 @@ class SampledRegulator:
             inc = dt * rate
         return state.attitude @ group.exp(inc)
 
+    def measured_attitude(self, state: RegulatorState, attitude: np.ndarray,
+                          rate: np.ndarray, dt: float) -> np.ndarray:
+        """
+        Attitude used at a step given an estimator's attitude (n, n): see estimator_gain.
+
+        kappa = estimator_gain; kappa = 1, or no previous step (initialised from the first
+        estimate): the estimate itself; else X_p exp(kappa log(X_p^-1 X_m)), X_p the
+        propagated attitude (a complementary filter of gyro and estimator).
+        """
+        kappa = self.config.estimator_gain
+        if kappa >= 1.0 or state.last_rate is None:
+            return attitude
+        group = self.config.group
+        Xp = self.propagate_attitude(state, rate, dt)
+        return Xp @ group.exp(kappa * group.log(np.linalg.solve(Xp, attitude)))
+
     def step(self, state: RegulatorState, y: np.ndarray, rate: np.ndarray, dt: float,
              attitude: Optional[np.ndarray] = None
              ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
@@ -550,13 +615,18 @@ class SampledRegulator:
                     ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
         """:meth:`step` on the batched numpy laws (the reference)."""
         cfg = self.config
-        X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude
+        X = (self.propagate_attitude(state, rate, dt) if attitude is None
+             else self.measured_attitude(state, np.asarray(attitude, dtype=float), rate, dt))
         exo = cfg.internal_model
+        d_dot = None
         if cfg.mode == 'backstepping':
-            out = so3_laws.backstepping_law(X, rate, y, state.delta, cfg.inertia, cfg.gains,
-                                            exo, cfg.measurements, law=cfg.law)
+            out = so3_laws.backstepping_law(
+                X, rate, y, state.delta, cfg.inertia, cfg.gains, exo, cfg.measurements,
+                law=cfg.law, disturbance=state.disturbance if cfg.disturbance_estimate
+                else None, k_gamma=cfg.k_gamma)
             command, delta_dot = out.torque, out.delta_dot
             rate_error, omega_c = out.rate_error, out.omega_c
+            d_dot = out.disturbance_dot if cfg.disturbance_estimate else None
         elif cfg.mode == 'kinematic':
             command, delta_dot = so3_laws.kinematic_law(X, y, state.delta, cfg.gains, exo,
                                                         cfg.measurements)
@@ -570,7 +640,13 @@ class SampledRegulator:
             return self.hold(state, rate, dt)
         out, saturated = self._output(raw.tolist(), state.last_command)
         command = np.array(out)
-        if saturated and cfg.anti_windup:
+        innovate = not (saturated and cfg.anti_windup)
+        disturbance = state.disturbance
+        if d_dot is not None and innovate:
+            # d_hat' = k_gamma Omega~ held over the period, bounded per axis
+            lim = np.inf if cfg.disturbance_limit is None else cfg.disturbance_limit
+            disturbance = np.clip(disturbance + dt * d_dot, -lim, lim)
+        if not innovate:
             delta_next = exo.transition(dt) @ state.delta
         else:
             # delta' = S delta + b with b held over the period: exact ZOH discretisation.
@@ -580,7 +656,8 @@ class SampledRegulator:
         cost = 0.5 * float(np.einsum('i,ia,ia->', cfg.measurements.weights, e, e))
         next_state = state.replace(delta=delta_next, attitude=X,
                                    last_rate=np.array(rate, dtype=float),
-                                   steps=state.steps + 1, last_command=raw)
+                                   steps=state.steps + 1, last_command=raw,
+                                   disturbance=disturbance)
         return command, next_state, StepInfo(cost, rate_error, omega_c, saturated=saturated)
 
     def _output(self, raw: list, last: Optional[np.ndarray]) -> tuple[list, bool]:
@@ -640,7 +717,8 @@ class SampledRegulator:
                                      out) >= 0:
                 return _compiled_result(out)
         cfg = self.config
-        X = self.propagate_attitude(state, rate, dt) if attitude is None else attitude
+        X = (self.propagate_attitude(state, rate, dt) if attitude is None
+             else self.measured_attitude(state, np.asarray(attitude, dtype=float), rate, dt))
         raw, rate_error, omega_c = feedforward_law(cfg, X, rate, y, velocity, acceleration)
         raw = np.asarray(raw, dtype=float)
         if not np.all(np.isfinite(raw)):

@@ -16,9 +16,15 @@ corrected law makes dL_bs/dt <= 0):
                         + sigma + (k_p/2) J M (Omega~ + alpha) - k_D Omega~
                 beta  = (k_I/2) R (sigma + (k_p/2) M^T J Omega~)
     printed:    2 sigma in place of sigma, k_p in place of k_p/2 in Gamma and in beta.
+
+Disturbance estimate (docs/derivations.md, "Constant disturbance torque"): for a plant
+J Omega' = -Omega x J Omega + Gamma + d with d a constant body-frame torque, the torque is
+Gamma - d_hat and d_hat' = k_gamma Omega~, which makes L_bs + |d - d_hat|^2 / (2 k_gamma)
+non-increasing (its rate is the nominal -(k_p/2)|sigma|^2 - k_D |Omega~|^2).
 """
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -75,8 +81,10 @@ class BacksteppingOutput:
     """
     Everything Proposition 3 computes at one instant (all batched over leading axes).
 
-    torque: (..., 3) Gamma; delta_dot: (..., m); omega_c: (..., 3) virtual rate Omega^c;
-    rate_error: (..., 3) Omega~ = Omega - Omega^c; sigma: (..., 3) sum_i w_i e_i x y_i^r.
+    torque: (..., 3) Gamma (less the disturbance estimate d_hat); delta_dot: (..., m);
+    omega_c: (..., 3) virtual rate Omega^c; rate_error: (..., 3) Omega~ = Omega - Omega^c;
+    sigma: (..., 3) sum_i w_i e_i x y_i^r; disturbance_dot: (..., 3) d_hat' = k_gamma Omega~
+    (zero for k_gamma = 0).
     """
 
     torque: np.ndarray
@@ -84,33 +92,41 @@ class BacksteppingOutput:
     omega_c: np.ndarray
     rate_error: np.ndarray
     sigma: np.ndarray
+    disturbance_dot: np.ndarray
 
 
 def backstepping_law(R: np.ndarray, omega: np.ndarray, y: np.ndarray, delta: np.ndarray,
                      J: np.ndarray, gains: Gains, exo: Exosystem, meas: MeasurementModel,
-                     law: str = 'corrected') -> BacksteppingOutput:
+                     law: str = 'corrected', disturbance: Optional[np.ndarray] = None,
+                     k_gamma: float = 0.0) -> BacksteppingOutput:
     """
     Proposition 3, eqs. (SO3-BS-Gamma), (SO3-BS-Beta) with (Delta_TH), (delta_TH).
 
     R: (..., 3, 3); omega: (..., 3); y: (..., nu, 3); delta: (..., m); J: (3, 3) symmetric,
     the controller's inertia; law: 'corrected' (default, Lyapunov-consistent) or 'printed'
-    (the equations exactly as printed in the paper).
+    (the equations exactly as printed in the paper); disturbance: d_hat (..., 3), the
+    estimate of a constant body-frame torque, subtracted from Gamma (None: zero); k_gamma:
+    its adaptation gain (d_hat' = k_gamma Omega~, module docstring).
     """
     if law not in LAWS:
         raise ValueError(f'law: must be one of {LAWS}, got {law!r}')
     return backstepping_terms(R, omega, y, delta, J, gains, exo, meas,
-                              *LAW_COEFFICIENTS[law])
+                              *LAW_COEFFICIENTS[law], disturbance=disturbance,
+                              k_gamma=k_gamma)
 
 
 def backstepping_terms(R: np.ndarray, omega: np.ndarray, y: np.ndarray, delta: np.ndarray,
                        J: np.ndarray, gains: Gains, exo: Exosystem, meas: MeasurementModel,
-                       c_sigma: float, c_gamma: float, c_beta: float) -> BacksteppingOutput:
+                       c_sigma: float, c_gamma: float, c_beta: float,
+                       disturbance: Optional[np.ndarray] = None,
+                       k_gamma: float = 0.0) -> BacksteppingOutput:
     """
     Proposition 3 with explicit coefficients (see LAW_COEFFICIENTS).
 
     Gamma = Omega x J Omega - J (Omega x R^T Delta) + J R^T Delta' + c_sigma sigma
-            + c_gamma k_p J M (Omega~ + alpha) - k_D Omega~,
-    beta  = (k_I/2) R (sigma + c_beta k_p M^T J Omega~),  delta' = S delta + 2 C^T beta.
+            + c_gamma k_p J M (Omega~ + alpha) - k_D Omega~ - d_hat,
+    beta  = (k_I/2) R (sigma + c_beta k_p M^T J Omega~),  delta' = S delta + 2 C^T beta,
+    d_hat' = k_gamma Omega~ (disturbance estimate, module docstring).
     """
     y_ref = meas.y_ref
     w = meas.weights
@@ -133,16 +149,30 @@ def backstepping_terms(R: np.ndarray, omega: np.ndarray, y: np.ndarray, delta: n
                  ) @ J_T
               + c_sigma * sigma
               - gains.k_d * rate_error)
+    if disturbance is not None:
+        torque = torque - disturbance
     return BacksteppingOutput(torque=torque, delta_dot=delta_dot, omega_c=omega_c,
-                              rate_error=rate_error, sigma=sigma)
+                              rate_error=rate_error, sigma=sigma,
+                              disturbance_dot=k_gamma * rate_error)
 
 
 def backstepping_lyapunov(y: np.ndarray, w: np.ndarray, delta: np.ndarray,
                           rate_error: np.ndarray, J: np.ndarray, gains: Gains,
-                          meas: MeasurementModel) -> np.ndarray:
-    """L_bs = L + (1/2) Omega~^T J Omega~ (proof of Proposition 3); returns (...)."""
-    return (theorem1_lyapunov(y, w, delta, gains, meas)
-            + 0.5 * np.einsum('...a,ab,...b->...', rate_error, J, rate_error))
+                          meas: MeasurementModel,
+                          disturbance_error: Optional[np.ndarray] = None,
+                          k_gamma: float = 0.0) -> np.ndarray:
+    """
+    L_bs = L + (1/2) Omega~^T J Omega~ (proof of Proposition 3); returns (...).
+
+    With disturbance_error d - d_hat (..., 3) and k_gamma > 0, adds |d - d_hat|^2 /
+    (2 k_gamma), the disturbance estimate's term (docs/derivations.md).
+    """
+    out = (theorem1_lyapunov(y, w, delta, gains, meas)
+           + 0.5 * np.einsum('...a,ab,...b->...', rate_error, J, rate_error))
+    if disturbance_error is not None:
+        out = out + np.einsum('...a,...a->...', disturbance_error,
+                              disturbance_error) / (2.0 * k_gamma)
+    return out
 
 
 def backstepping_lyapunov_rate(sigma: np.ndarray, rate_error: np.ndarray,

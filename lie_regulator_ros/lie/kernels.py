@@ -100,6 +100,12 @@ def mul(r: tuple, e: tuple) -> tuple:
 
 
 @jit
+def transpose(r: tuple) -> tuple:
+    """Return R^T (= R^-1 for a rotation)."""
+    return (r[0], r[3], r[6], r[1], r[4], r[7], r[2], r[5], r[8])
+
+
+@jit
 def apply(r: tuple, v: tuple) -> tuple:
     """Return R v for R as 9 floats (row-major) and v 3 floats."""
     return (r[0] * v[0] + r[1] * v[1] + r[2] * v[2], r[3] * v[0] + r[4] * v[1] + r[5] * v[2],
@@ -164,3 +170,47 @@ def write(out: np.ndarray, i: int, v: tuple) -> None:
     """Write the tuple v into out[i:i + len(v)]."""
     for k in range(len(v)):
         out[i + k] = v[k]
+
+
+@jit
+def to_quaternion(r: tuple) -> tuple:
+    """
+    Return the unit quaternion (x, y, z, w), w >= 0, of a rotation (Shepperd's method).
+
+    The branch on the largest of tr and the diagonal keeps the division well conditioned;
+    the result is normalised.  The plant's estimator attitude and ground truth are sent
+    as these quaternions (sensor_msgs/Imu.orientation, QuaternionStamped).
+    """
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = r
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q0, q1, q2, q3 = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q0, q1, q2, q3 = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q0, q1, q2, q3 = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q0, q1, q2, q3 = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
+    norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    if q3 < 0.0:
+        norm = -norm
+    return (q0 / norm, q1 / norm, q2 / norm, q3 / norm)
+
+
+@jit
+def from_quaternion(x: float, y: float, z: float, w: float) -> tuple:
+    """
+    Return the rotation (9 floats, row-major) of a quaternion (x, y, z, w), normalised first.
+
+    What the regulator reads from an estimator (Imu.orientation, REP 145: the body frame's
+    orientation in the world frame, so y_body = R^T d_world).
+    """
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w),
+            2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w),
+            2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y))

@@ -45,6 +45,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from .. import config
+from ..lie import kernels as so3_kernels
 
 LOCKSTEP = 'lockstep'
 REALTIME = 'realtime'
@@ -54,7 +55,8 @@ DEFAULT_EXECUTOR = 'events'
 #: Parameters that may change at run time (validated by the set-parameters callback).
 RUNTIME_PARAMETERS = frozenset({'k_p', 'k_i', 'k_d', 'diagnostics_period', 'torque_limit',
                                 'rate_limit', 'anti_windup', 'input_timeout',
-                                'normalize_tolerance', 'max_rate', 'lockstep_deadline'})
+                                'normalize_tolerance', 'max_rate', 'lockstep_deadline',
+                                'k_gamma', 'disturbance_limit'})
 WORLD_FRAME = 'world'
 BODY_FRAME = 'base_link'
 _DBL_MAX = sys.float_info.max
@@ -263,38 +265,17 @@ def matrix_to_quaternion(R: Any) -> tuple[float, float, float, float]:
     """
     Return the unit quaternion (x, y, z, w), w >= 0, of a rotation (Shepperd's method).
 
-    R: (3, 3) array, or its 9 entries row-major as floats.
+    R: (3, 3) array, or its 9 entries row-major as floats; :func:`..lie.kernels.to_quaternion`
+    (the simulator's own conversion, so the nodes send the simulator's numbers).
     """
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = (
-        R.ravel().tolist() if isinstance(R, np.ndarray) else R)
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        q = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        q = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        q = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
-    q0, q1, q2, q3 = q
-    norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-    if q3 < 0.0:
-        norm = -norm
-    return (q0 / norm, q1 / norm, q2 / norm, q3 / norm)
+    r = R.ravel().tolist() if isinstance(R, np.ndarray) else [float(v) for v in R]
+    return so3_kernels.to_quaternion(tuple(r))
 
 
 def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
     """Return the rotation matrix (3, 3) of a quaternion (x, y, z, w), normalised first."""
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(so3_kernels.from_quaternion(float(x), float(y), float(z),
+                                                float(w))).reshape(3, 3)
 
 
 def vector3(msg: Any) -> np.ndarray:

@@ -28,6 +28,7 @@ from ..lie import jit
 from . import kernels
 from . import se2_kernels
 from .components import ReferenceGenerator, SampledPlant
+from .sensors import SensorErrors
 from .integrators import rkmk4_step
 
 MODES = ('continuous', 'sampled')
@@ -130,6 +131,11 @@ def simulate(scenario: Scenario, duration: Optional[float] = None, dt: Optional[
     if mode not in MODES:
         raise ValueError(f'mode: must be one of {MODES}, got {mode!r}')
     duration = scenario.duration if duration is None else float(duration)
+    vehicle = vehicle_features(scenario)
+    if vehicle and (mode == 'continuous' or scenario.group.name != 'SO3'):
+        raise ValueError(f'{vehicle[0]}: the vehicle\'s sensors, estimator and disturbance '
+                         f'run in mode sampled on SO3 only (mode {mode}, group '
+                         f'{scenario.group.name})')
     if mode == 'sampled':
         for name, value in (('initial_poses', initial_poses), ('initial_rates', initial_rates),
                             ('initial_deltas', initial_deltas)):
@@ -140,6 +146,23 @@ def simulate(scenario: Scenario, duration: Optional[float] = None, dt: Optional[
     return _simulate_continuous(scenario, duration, dt or scenario.sim_dt, initial_poses,
                                 record_every, full_state, progress, initial_rates,
                                 initial_deltas)
+
+
+def vehicle_features(scenario: Scenario) -> list[str]:
+    """Return the parameters of a scenario that configure a vehicle's sensors or torque."""
+    cfg, values = scenario.plant, scenario.values
+    out = []
+    if cfg.has_sensor_errors:
+        out.append('plant.gyro_bias')
+    if cfg.estimator:
+        out.append('plant.estimator')
+    if np.any(cfg.disturbance_torque != 0.0):
+        out.append('plant.disturbance_torque')
+    if values['regulator']['attitude_source'] == 'estimator':
+        out.append('regulator.attitude_source')
+    if scenario.regulator.disturbance_estimate:
+        out.append('regulator.disturbance_estimate')
+    return out
 
 
 def _steps(duration: float, dt: float) -> int:
@@ -220,6 +243,9 @@ def _sampled_so3(scenario: Scenario, n: int, dt: float, every: int,
     cfg = scenario.plant
     rigid = cfg.model == 'rigid_body'
     rng = np.random.default_rng(cfg.noise_seed)
+    sensors = SensorErrors(cfg, dt)
+    use_estimate = scenario.values['regulator']['attitude_source'] == 'estimator'
+    disturbance = np.ascontiguousarray(cfg.disturbance_torque, dtype=float)
     consts = reg.kernel_constants(dt)
     gs = reg.initial_state(attitude=cfg.initial_pose).buffer()
     ps0 = plant.initial_state()
@@ -235,8 +261,12 @@ def _sampled_so3(scenario: Scenario, n: int, dt: float, every: int,
     args = (scenario.y_ring.astype(float), J, J_inv, rigid, cfg.substeps)
 
     def run(k0: int, k1: int, noise_y: np.ndarray, noise_rate: np.ndarray) -> None:
+        count = k1 - k0 + (1 if k1 == n else 0)
+        offsets, eps = sensors.periods(count) if sensors.active or use_estimate else (
+            empty, empty)
         kernels.sampled_run(consts, gs, ps, rd, w, ref_stacked, *args, k0, k1, n, dt,
-                            noise_y, noise_rate, every, rec)
+                            noise_y, noise_rate, offsets, eps, use_estimate, disturbance,
+                            every, rec)
 
     def noise(count: int) -> tuple[np.ndarray, np.ndarray]:
         # The draws of SampledPlant.measure, step after step: directions, then the rate.
@@ -252,7 +282,8 @@ def _sampled_so3(scenario: Scenario, n: int, dt: float, every: int,
     def warm() -> None:
         # the same argument types on copies: compiles (or loads) before the clock starts
         kernels.sampled_run(consts, gs.copy(), ps.copy(), rd.copy(), w.copy(), ref_stacked,
-                            *args, 0, 1, n, dt, *noise(0), every, rec.copy())
+                            *args, 0, 1, n, dt, *noise(0), empty, empty, use_estimate,
+                            disturbance, every, rec.copy())
 
     compile_s = jit.timed(warm)
     start = time.perf_counter()

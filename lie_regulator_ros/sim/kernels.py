@@ -192,22 +192,60 @@ def body_directions(R: tuple, Rd: tuple, y_ring: np.ndarray, out: np.ndarray) ->
         out[i, 0], out[i, 1], out[i, 2] = v[0], v[1], v[2]
 
 
+@jit(inline=True)
+def imu_rate(om: tuple, noise: tuple, offset: tuple) -> tuple:
+    """
+    Return the rate the vehicle's IMU reports (:mod:`.sensors`): Omega + noise + offset.
+
+    noise: the white gyro noise; offset: the gyro bias (raw gyro) or the estimator's
+    residual bias (bias-corrected rate).
+    """
+    return (om[0] + noise[0] + offset[0], om[1] + noise[1] + offset[1],
+            om[2] + noise[2] + offset[2])
+
+
+@jit(inline=True)
+def attitude_estimate(R: tuple, eps: tuple) -> tuple:
+    """
+    Return (R_est, q_est): the estimator attitude R exp(eps) (:mod:`.sensors`).
+
+    q_est (x, y, z, w) is the quaternion it is sent as, R_est that quaternion's rotation:
+    what a regulator reading the quaternion sees, bit for bit.
+    """
+    q = so3.to_quaternion(so3.mul(R, so3.exp(eps[0], eps[1], eps[2])))
+    return so3.from_quaternion(q[0], q[1], q[2], q[3]), q
+
+
+@jit
+def plant_sense(X: np.ndarray, rate: np.ndarray, noise: np.ndarray, offset: np.ndarray,
+                eps: np.ndarray, rate_out: np.ndarray, q_out: np.ndarray) -> None:
+    """:func:`imu_rate` and :func:`attitude_estimate` on arrays: the plant node's call."""
+    so3.write(rate_out, 0, imu_rate(so3.read3(rate, 0), so3.read3(noise, 0),
+                                    so3.read3(offset, 0)))
+    _, q = attitude_estimate(so3.read9(X, 0), so3.read3(eps, 0))
+    q_out[0], q_out[1], q_out[2], q_out[3] = q
+
+
 @jit(nogil=True)
 def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarray,
                 w: np.ndarray, ref_stacked: np.ndarray, y_ring: np.ndarray, j: np.ndarray,
                 ji: np.ndarray, rigid: bool, substeps: int, k0: int, k1: int, n: int,
-                dt: float, noise_y: np.ndarray, noise_rate: np.ndarray, every: int,
-                rec: np.ndarray) -> None:
+                dt: float, noise_y: np.ndarray, noise_rate: np.ndarray,
+                offsets: np.ndarray, eps: np.ndarray, use_estimate: bool,
+                disturbance: np.ndarray, every: int, rec: np.ndarray) -> None:
     """
     Run periods k0 .. k1 - 1 (and k = n when k1 = n) of the sampled-data loop of the nodes.
 
-    Per period k: y = R^T R_d y° (+ noise_y[k - k0]), rate = Omega (+ noise_rate[k - k0]),
-    the regulator step of ``control.kernels`` (state gs), then the plant held at the command
-    over dt and the reference advanced by dt.  The states are updated in place: gs (the
+    Per period k: y = R^T R_d y° (+ noise_y[k - k0]), rate = Omega (+ noise_rate[k - k0])
+    (+ offsets[k - k0], the gyro bias or the estimator's residual bias: :func:`imu_rate`),
+    the estimator attitude R exp(eps[k - k0]) (:func:`attitude_estimate`) given to the
+    regulator when use_estimate, the regulator step of ``control.kernels`` (state gs), then the plant
+    held at the command plus the disturbance torque (3,) over dt and the reference
+    advanced by dt.  The states are updated in place: gs (the
     regulator's), ps = (R (9), Omega (3)), rd = R_d (9), w.  Rows of rec (at k % every == 0
     and k = n; row k // every, the last row for k = n): t, X (9), X_d (9), rate (3), delta
     (m), w (m_w), command (3), Omega^c (3), the regulator's attitude after its step (9).
-    Noise arrays are empty when there is none.
+    Noise, offset and eps arrays are empty when there is none.
     """
     p, refs, stacked, G = reg.unpack(consts)
     m = stacked.shape[0] - 6
@@ -218,6 +256,9 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
     L = reg.state_size(m)
     out = np.empty(reg.output_size(m))
     no_array = np.empty(0)
+    att = np.empty(9)
+    zero = (0.0, 0.0, 0.0)
+    dist = so3.read3(disturbance, 0)
     w_next = np.empty(mw)
     R = so3.read9(ps, 0)
     om = (ps[9], ps[10], ps[11])
@@ -229,11 +270,17 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
             for i in range(nu):
                 for a in range(3):
                     y[i, a] += noise_y[k - k0, 3 * i + a]
-        rate[0], rate[1], rate[2] = om
-        if noise_rate.shape[0] > 0:
-            for a in range(3):
-                rate[a] += noise_rate[k - k0, a]
-        reg.step(p, refs, stacked, G, gs, y, rate, dt, no_array, no_array, out)
+        i = k - k0
+        rate[0], rate[1], rate[2] = imu_rate(
+            om, so3.read3(noise_rate[i], 0) if noise_rate.shape[0] > 0 else zero,
+            so3.read3(offsets[i], 0) if offsets.shape[0] > 0 else zero)
+        if use_estimate:
+            R_est, _ = attitude_estimate(R, so3.read3(eps[i], 0) if eps.shape[0] > 0
+                                         else zero)
+            so3.write(att, 0, R_est)
+            reg.step(p, refs, stacked, G, gs, y, rate, dt, att, no_array, out)
+        else:
+            reg.step(p, refs, stacked, G, gs, y, rate, dt, no_array, no_array, out)
         cmd = (out[L + reg.CMD], out[L + reg.CMD + 1], out[L + reg.CMD + 2])
         if k % every == 0 or k == n:
             r = rec[k // every if k % every == 0 else n // every + 1]
@@ -254,7 +301,8 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
             break
         gs[:L] = out[:L]
         if rigid:
-            R, om = rigid_body_step(R, om, cmd, dt, j, ji, substeps)
+            R, om = rigid_body_step(R, om, (cmd[0] + dist[0], cmd[1] + dist[1],
+                                            cmd[2] + dist[2]), dt, j, ji, substeps)
         else:
             R = kinematic_step(R, cmd, dt)
             om = cmd
@@ -281,7 +329,7 @@ def continuous_field(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np
     body_directions(R, Rd, y_ring, y)
     D, cs = reg.model_rows(stacked, delta)
     rate = om if rigid else (0.0, 0.0, 0.0)
-    command, beta, _, _, _ = reg.law(p, refs, R, y, rate, D, cs, True)
+    command, beta, _, _, _ = reg.law(p, refs, R, y, rate, D, cs, True, (0.0, 0.0, 0.0))
     reg.model_update(stacked, G, delta, beta, True, delta_dot)
     if not rigid:
         return command, (0.0, 0.0, 0.0)
@@ -404,7 +452,7 @@ def metrics(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, y_ring: np.nda
         body_directions(R, Rd, y_ring, y)
         D, cs = reg.model_rows(stacked, delta)
         om = (z[18], z[19], z[20])
-        _, _, oc, _, _ = reg.law(p, refs, R, y, om, D, cs, True)
+        _, _, oc, _, _ = reg.law(p, refs, R, y, om, D, cs, True, (0.0, 0.0, 0.0))
         x0, x1, x2 = om[0] - oc[0], om[1] - oc[1], om[2] - oc[2]
         rerr = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     acc = 0.0

@@ -1,0 +1,55 @@
+# The paper's backstepping scenario (Section 5, Proposition 3) on a realistic vehicle:
+# an uncalibrated MEMS gyro (bias 0.02 rad/s per axis plus a random walk, white noise),
+# an attitude estimator (0.2 deg white error plus a slow drift, bias-corrected rates with
+# a 1e-3 rad/s residual bias) and a constant body-frame disturbance torque of 0.05 N m per
+# axis.  The regulator uses the estimator's attitude and the disturbance estimate d_hat
+# (docs/derivations.md, "Constant disturbance torque").  Baseline without them:
+# paper_so3_vehicle_gyro_only.yaml.  ros2 params-file form, as every scenario file.
+/**:
+  ros__parameters:
+    group: SO3
+    reference_directions: [1.0, 0.0, 0.0,  0.0, 1.0, 0.0]   # y°_1 = e1, y°_2 = e2
+    harmonic_frequencies: [1.0, 5.0, 7.0]                   # rad/s, Omega_d = (cos t, 2 cos 5t, 3 cos 7t)
+    include_constant: false
+    control_period: 0.01                                   # s
+    vehicle_initial_attitude_ypr_deg: [0.0, 0.0, 0.0]     # R(0) = I
+/**/exosystem:
+  ros__parameters:
+    harmonic_amplitudes: [1.0, 0.0, 0.0,  0.0, 2.0, 0.0,  0.0, 0.0, 3.0]   # rad/s per frequency
+    harmonic_phases: []
+    initial_attitude_ypr_deg: [180.0, 45.0, 45.0]
+/**/regulator:
+  ros__parameters:
+    mode: backstepping
+    law: corrected            # 'printed' reproduces the paper's eqs. (SO3-BS-Gamma/Beta) as printed
+    internal_model: full
+    k_p: 2.0
+    k_i: 0.4
+    k_d: 2.0
+    inertia: [2.0, 1.5, 1.0]  # kg m^2, controller's J
+    direction_weights: [1.0, 1.0]
+    attitude_source: estimator  # Imu.orientation of the vehicle's estimator
+    estimator_gain: 0.02        # complementary filter with the gyro: ~0.5 s averaging
+    disturbance_estimate: true
+    k_gamma: 1.0
+    disturbance_limit: [0.5, 0.5, 0.5]   # N m per axis
+/**/plant:
+  ros__parameters:
+    model: rigid_body
+    inertia: [2.0, 1.5, 1.0]  # kg m^2, true J
+    initial_rate: [0.0, 0.0, 0.0]
+    integrator_substeps: 1
+    gyro_bias: [0.02, 0.02, 0.02]        # rad/s, uncalibrated MEMS gyro
+    gyro_bias_random_walk: 1.0e-4        # rad/s/sqrt(s)
+    rate_noise_std: 1.0e-3               # rad/s per sample, white gyro noise
+    estimator: true                      # imu carries the estimate, imu/data_raw the gyro
+    estimator_attitude_noise_deg: 0.2    # white error per axis
+    estimator_attitude_drift: 0.005      # deg/sqrt(s), slow drift per axis
+    estimator_rate_bias: [1.0e-3, 1.0e-3, 1.0e-3]   # rad/s left after bias correction
+    disturbance_torque: [0.05, 0.05, 0.05]           # N m, body frame
+    noise_seed: 7
+simulation:
+  ros__parameters:
+    duration: 400.0
+    mode: sampled
+    dt: 0.01
