@@ -27,6 +27,7 @@ CONSOLE_SCRIPTS = [
     'exosystem_node = lie_regulator_ros.nodes.exosystem_node:main',
     'plant_node = lie_regulator_ros.nodes.plant_node:main',
     'regulator_node = lie_regulator_ros.nodes.regulator_node:main',
+    'direction_sensor_node = lie_regulator_ros.nodes.direction_sensor_node:main',
     'closed_loop_node = lie_regulator_ros.nodes.closed_loop_node:main',
     'recorder_node = lie_regulator_ros.nodes.recorder_node:main',
     'lie-regulator = lie_regulator_ros.cli:main',

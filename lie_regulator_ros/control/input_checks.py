@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike
 #: 'late' are also used by the regulator node's lockstep sequencing; 'stale' is a hold
 #: reason (see HOLD_REASONS) kept here for compatibility.
 REASONS = ('nonfinite', 'zero_norm', 'bad_norm', 'wrong_frame', 'out_of_order', 'too_fast',
-           'future', 'off_grid', 'late', 'stale', 'malformed')
+           'future', 'off_grid', 'late', 'stale', 'malformed', 'no_orientation')
 #: Why a step is a safe hold: an input never had a valid sample / its latest valid sample
 #: is too old / the law produced NaN or Inf / the step raised.
 HOLD_REASONS = ('no_data', 'stale', 'law_nonfinite', 'step_error')
@@ -35,6 +35,7 @@ ROUNDOFF = 1e-12
 DIRECTION = 'direction'
 RATE = 'rate'
 VECTOR = 'vector'
+QUATERNION = 'quaternion'
 _NS = 1_000_000_000
 
 
@@ -166,13 +167,42 @@ def check_vector(vector: ArrayLike, frame_id: str = '', expected_frame: str = ''
     return Verdict(True, np.array(v))
 
 
+def check_quaternion(q: ArrayLike, limits: InputLimits) -> Verdict:
+    """
+    Check an estimator's attitude quaternion (x, y, z, w): 4 finite numbers of norm ~1.
+
+    None stands for a message without an orientation ('no_orientation').
+    A norm within normalize_tolerance of 1 is accepted as sent (the conversion to a
+    rotation normalises it, :func:`..lie.kernels.from_quaternion`); beyond, 'bad_norm'.
+    """
+    if q is None:
+        return Verdict(False, None, 'no_orientation',
+                       'no orientation (REP 145: orientation_covariance[0] = -1)')
+    try:
+        v = [float(c) for c in q]
+    except (TypeError, ValueError):
+        v = []
+    if len(v) != 4 or not all(map(math.isfinite, v)):
+        return Verdict(False, None, 'nonfinite',
+                       f'quaternion {_shown(q)} is not 4 finite numbers')
+    norm = math.sqrt(sum(c * c for c in v))
+    if norm == 0.0:
+        return Verdict(False, None, 'zero_norm', 'quaternion of norm 0 is no rotation')
+    if not abs(norm - 1.0) <= limits.normalize_tolerance:
+        return Verdict(False, None, 'bad_norm',
+                       f'|q| = {norm:.6g}, expected 1 within '
+                       f'{100 * limits.normalize_tolerance:g} %')
+    return Verdict(True, np.array(v))
+
+
 @dataclass(frozen=True)
 class InputSpec:
     """
     One input of the regulator.
 
-    kind: DIRECTION (norm checked against expected_norm and rescaled), RATE (check_rate) or
-    VECTOR (finite only); frame: required frame_id ('' = not checked); label: its name in
+    kind: DIRECTION (norm checked against expected_norm and rescaled), RATE (check_rate),
+    VECTOR (finite only) or QUATERNION (an estimator's attitude, check_quaternion);
+    frame: required frame_id ('' = not checked); label: its name in
     messages ('direction 0', 'imu').
     """
 
@@ -269,6 +299,8 @@ class InputGate:
             verdict = check_direction(vector, spec.expected_norm, self.limits)
         elif spec.kind == RATE:
             verdict = check_rate(vector, self.limits)
+        elif spec.kind == QUATERNION:
+            verdict = check_quaternion(vector, self.limits)
         else:
             verdict = check_vector(vector)
         if not verdict.ok:

@@ -303,11 +303,10 @@ def measured_attitude(p: np.ndarray, m: int, state: np.ndarray, Rm: tuple, rate:
 def hold(p: np.ndarray, stacked: np.ndarray, state: np.ndarray, rate: np.ndarray, dt: float,
          out: np.ndarray) -> None:
     """
-    Safe step: zero command, delta+ = Phi delta and d_hat kept (no innovation), gyro
-    attitude propagated.
+    Safe step: zero command, no innovation (delta+ = Phi delta, d_hat kept).
 
-    The attitude is propagated with `rate` if it is finite, else with the last rate; the
-    last command is forgotten (no extrapolation across a hold).
+    The gyro attitude is propagated with `rate` if it is finite, else with the last rate;
+    the last command is forgotten (no extrapolation across a hold).
     """
     m = stacked.shape[0] - 6
     r = so3.read3(rate, 0)

@@ -16,12 +16,13 @@ measured body velocity (angular rate) and returns the command held until t_{k+1}
 from dataclasses import dataclass, field
 import functools
 import math
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
 from .. import lie
 from ..lie import jit
+from ..lie import kernels as lie_kernels
 from ..lie.base import MatrixLieGroup
 from . import kernels
 from . import so3 as so3_laws
@@ -734,6 +735,7 @@ class SampledRegulator:
 
 #: Input keys of :func:`safe_step` besides the direction indices 0 .. nu-1.
 RATE_KEY = 'imu'
+ATTITUDE_KEY = 'attitude'
 VELOCITY_KEY = 'velocity'
 ACCELERATION_KEY = 'acceleration'
 
@@ -750,8 +752,28 @@ def guard_command(command: np.ndarray, limit: Optional[np.ndarray]) -> Optional[
     return np.array(c, dtype=float)
 
 
+def estimator_attitude(q: Sequence[float], stamp_ns: int, rate: Sequence[float],
+                       rate_stamp_ns: int) -> np.ndarray:
+    """
+    Return an estimator's attitude (3, 3) at the rate's stamp, from its quaternion.
+
+    q (x, y, z, w) stamped stamp_ns (REP 145: the body frame's orientation in the world
+    frame); the rate stamped rate_stamp_ns.  The same stamp (an Imu carries both): the
+    quaternion's rotation (:func:`..lie.kernels.from_quaternion`, what the simulator
+    computes); else propagated by the rate over the stamp difference, R exp((t_rate -
+    t_q) Omega), so attitude and rate refer to one instant.
+    """
+    R = lie_kernels.from_quaternion(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+    if stamp_ns != rate_stamp_ns:
+        h = (rate_stamp_ns - stamp_ns) / 1e9
+        R = lie_kernels.mul(R, lie_kernels.exp(h * float(rate[0]), h * float(rate[1]),
+                                               h * float(rate[2])))
+    return np.array(R).reshape(3, 3)
+
+
 def safe_step(regulator: SampledRegulator, state: RegulatorState, selection: object,
-              nu: int, dt: float, feedforward: bool = False
+              nu: int, dt: float, feedforward: bool = False,
+              attitude: Optional[np.ndarray] = None
               ) -> tuple[np.ndarray, RegulatorState, StepInfo, str]:
     """
     Run one step on a gate's selection, or the safe hold; never raises on bad data.
@@ -761,8 +783,9 @@ def safe_step(regulator: SampledRegulator, state: RegulatorState, selection: obj
     ACCELERATION_KEY).  A selection that is not ok gives :meth:`SampledRegulator.hold`
     (zero command, internal model propagated without innovation) with the selection's
     reason; a law that raises or gives NaN/Inf also holds ('step_error',
-    'law_nonfinite').  The command returned is finite and within command_limit.  Returns
-    (command, next state, info, hold reason or '').
+    'law_nonfinite').  attitude: an estimator's attitude (3, 3) for this step (None: the
+    gyro propagation).  The command returned is finite and within command_limit.
+    Returns (command, next state, info, hold reason or '').
     """
     rate = selection.values.get(RATE_KEY)
     if selection.ok:
@@ -771,9 +794,9 @@ def safe_step(regulator: SampledRegulator, state: RegulatorState, selection: obj
             if feedforward:
                 command, nxt, info = regulator.step_feedforward(
                     state, y, rate, dt, selection.values[VELOCITY_KEY],
-                    selection.values[ACCELERATION_KEY])
+                    selection.values[ACCELERATION_KEY], attitude=attitude)
             else:
-                command, nxt, info = regulator.step(state, y, rate, dt)
+                command, nxt, info = regulator.step(state, y, rate, dt, attitude=attitude)
             reason = 'law_nonfinite' if info.held else ''
             command = guard_command(command, regulator.config.command_limit)
             if command is not None:

@@ -14,8 +14,10 @@ big-endian) then the fields in order, each aligned to its size relative to the e
 encapsulation header (float64 to 8).  Strings are a uint32 length including the
 terminating NUL, then the bytes and the NUL.  The messages handled here are a
 std_msgs/Header (int32 sec, uint32 nanosec, string frame_id) followed by float64 fields
-only (Vector3Stamped, QuaternionStamped, WrenchStamped, TwistStamped, Imu), a
-rosgraph_msgs/Clock, and a std_msgs/Float64MultiArray with one dimension.
+only (Vector3Stamped, QuaternionStamped, PoseStamped, WrenchStamped, TwistStamped, Imu),
+nav_msgs/Odometry (a second string, child_frame_id, between the header and its 85
+float64 fields), a rosgraph_msgs/Clock, and a std_msgs/Float64MultiArray with one
+dimension.
 
 Writers build a template once (padding is zero, so equal values give equal bytes) and
 write the stamp and the changing values into it.  Readers check the lengths and the string
@@ -27,9 +29,11 @@ rmw accepts).  test/nodes/test_cdr.py compares both directions with rclpy's seri
 import struct
 from typing import Any, Optional, Sequence
 
+from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import TwistStamped
 from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu
 
 ENCAPSULATION_LE = b'\x00\x01\x00\x00'
@@ -40,9 +44,18 @@ IMU_ANGULAR_VELOCITY = 13   # linear_acceleration 3, covariance 9
 IMU_ORIENTATION_COVARIANCE = 4
 IMU_ANGULAR_VELOCITY_COVARIANCE = 16
 IMU_LINEAR_ACCELERATION_COVARIANCE = 28
+#: nav_msgs/Odometry after header and child_frame_id: pose (position 3, orientation 4,
+#: covariance 36) then twist (linear 3, angular 3, covariance 36).
+ODOMETRY_DOUBLES = 85
+ODOMETRY_ORIENTATION = 3
+ODOMETRY_ANGULAR_VELOCITY = 46
+#: geometry_msgs/PoseStamped after the header: position 3, orientation 4.
+POSE_DOUBLES = 7
+POSE_ORIENTATION = 3
 _STAMP_LE = struct.Struct('<iI')
 _STAMP_BE = struct.Struct('>iI')
 _HEADER = {'<': struct.Struct('<iII'), '>': struct.Struct('>iII')}
+_UINT32 = {'<': struct.Struct('<I'), '>': struct.Struct('>I')}
 
 
 class CdrError(ValueError):
@@ -259,6 +272,96 @@ class StampedReader:
                 tuple(float(getattr(part, n)) for n in self._names))
 
 
+def _string(data: bytes, start: int, length: int, type_name: str, field: str
+            ) -> tuple[str, int]:
+    """
+    Return (text, end) of the string whose `length` field (NUL included) ends at start.
+
+    The same checks and messages as :class:`StampedReader` makes inline (its hot path
+    saves the call).
+    """
+    end = start + length
+    if length == 0 or end > len(data) or data[end - 1] != 0:
+        raise CdrError(f'{type_name}: {field} is not a NUL-terminated string within the '
+                       f'{len(data)} bytes (length field {length})')
+    try:
+        return data[start:end - 1].decode('utf-8'), end
+    except UnicodeDecodeError:
+        raise CdrError(f'{type_name}: {field} is not UTF-8') from None
+
+
+class FieldReader:
+    """
+    Read the stamp, frame_id and chosen float64 fields (any indices) of a stamped message.
+
+    ``reader(data)`` returns (stamp_ns, frame_id, values) with the values in the order of
+    `fields`, or, for a message with a child_frame_id (nav_msgs/Odometry, child_frame
+    True), (stamp_ns, frame_id, values, child_frame_id): the first three items as every
+    reader's.  Raises CdrError naming the type and the fault if the payload is malformed.
+
+    fields: (index, path) per value, in increasing index: index among the n_doubles
+    float64 fields after the header (and child_frame_id), path the dotted attribute path
+    the rclpy fallback reads (an integer part indexes an array, e.g.
+    'orientation_covariance.0').  The fields between two read ones are skipped by the
+    struct format, so a read costs one unpack whatever the spacing.
+    """
+
+    def __init__(self, msg_type: Any, n_doubles: int, fields: Sequence[tuple[int, str]],
+                 child_frame: bool = False) -> None:
+        """Describe the message: its type, its float64 fields, the ones read."""
+        indices = [index for index, _ in fields]
+        if not fields or indices != sorted(set(indices)) or not 0 <= indices[0] \
+                or indices[-1] >= n_doubles:
+            raise ValueError(f'fields {indices}: increasing indices within 0..{n_doubles - 1}')
+        self.msg_type = msg_type
+        self.type_name = f'{msg_type.__module__.split(".")[0]}/{msg_type.__name__}'
+        self.n_doubles, self.child_frame = n_doubles, child_frame
+        self.paths = [path.split('.') for _, path in fields]
+        self.first = indices[0]
+        fmt = 'd'
+        for before, index in zip(indices, indices[1:]):
+            fmt += f'{8 * (index - before - 1)}xd' if index > before + 1 else 'd'
+        self._values = {order: struct.Struct(order + fmt) for order in '<>'}
+
+    def __call__(self, data: bytes) -> tuple:
+        """Return (stamp_ns, frame_id, values[, child_frame_id]) of a serialised message."""
+        order = _byte_order(data, self.type_name)
+        if order is None:
+            return self._fallback(data)
+        size = len(data)
+        if size < 16:
+            raise CdrError(f'{self.type_name}: {size} bytes, too short for a header')
+        sec, nanosec, length = _HEADER[order].unpack_from(data, 4)
+        frame_id, end = _string(data, 16, length, self.type_name, 'header.frame_id')
+        if self.child_frame:
+            at = end + (-(end - 4) % 4)
+            if at + 4 > size:
+                raise CdrError(f'{self.type_name}: {size} bytes, too short for '
+                               f'child_frame_id after frame_id {frame_id!r}')
+            child, end = _string(data, at + 4, _UINT32[order].unpack_from(data, at)[0],
+                                 self.type_name, 'child_frame_id')
+        doubles_at = end + (-(end - 4) % 8)
+        if doubles_at + 8 * self.n_doubles > size:
+            raise CdrError(f'{self.type_name}: {size} bytes, expected '
+                           f'{doubles_at + 8 * self.n_doubles} for frame_id {frame_id!r}')
+        values = self._values[order].unpack_from(data, doubles_at + 8 * self.first)
+        if self.child_frame:
+            return sec * _NS + nanosec, frame_id, values, child
+        return sec * _NS + nanosec, frame_id, values
+
+    def _fallback(self, data: bytes) -> tuple:
+        msg = deserialize(data, self.msg_type, self.type_name)
+        values = []
+        for path in self.paths:
+            part = msg
+            for name in path:
+                part = part[int(name)] if name.isdigit() else getattr(part, name)
+            values.append(float(part))
+        stamp = msg.header.stamp
+        head = (stamp.sec * _NS + stamp.nanosec, msg.header.frame_id, tuple(values))
+        return head + (msg.child_frame_id,) if self.child_frame else head
+
+
 def read_clock(data: bytes) -> int:
     """Return the time (integer nanoseconds) of a serialised rosgraph_msgs/Clock."""
     order = _byte_order(data, 'rosgraph_msgs/Clock')
@@ -307,6 +410,16 @@ def imu_rate_writer(frame_id: str, rate_variance: float) -> StampedWriter:
     return StampedWriter(frame_id, IMU_DOUBLES, IMU_ANGULAR_VELOCITY, 3, fixed)
 
 
+def pose_writer(frame_id: str) -> StampedWriter:
+    """
+    Return a geometry_msgs/PoseStamped writer of the orientation (values: x, y, z, w).
+
+    The position stays (0, 0, 0): a drop-in beside :func:`quaternion_writer` for an
+    attitude that RViz2 and Foxglove display as a pose without configuration.
+    """
+    return StampedWriter(frame_id, POSE_DOUBLES, POSE_ORIENTATION, 4)
+
+
 def command_writer(msg_type: Any, frame_id: str) -> StampedWriter:
     """Return a WrenchStamped (torque) or TwistStamped (angular) writer (values: x, y, z)."""
     if msg_type not in (WrenchStamped, TwistStamped):
@@ -319,3 +432,24 @@ READ_VECTOR3 = StampedReader(Vector3Stamped, 'vector', 3)
 READ_IMU_RATE = StampedReader(Imu, 'angular_velocity', IMU_DOUBLES, IMU_ANGULAR_VELOCITY)
 READ_TORQUE = StampedReader(WrenchStamped, 'wrench.torque', 6, 3)
 READ_BODY_RATE = StampedReader(TwistStamped, 'twist.angular', 6, 3)
+
+#: Readers of a vehicle estimator's attitude (direction_sensor_node).
+#: geometry_msgs/QuaternionStamped: (stamp_ns, frame_id, (x, y, z, w)).
+READ_QUATERNION = StampedReader(QuaternionStamped, 'quaternion', 4, 0, 4)
+#: sensor_msgs/Imu: (stamp_ns, frame_id, (orientation x, y, z, w,
+#: orientation_covariance[0], angular_velocity x, y, z)); covariance[0] = -1: no
+#: orientation (REP 145).
+READ_IMU_ESTIMATE = FieldReader(
+    Imu, IMU_DOUBLES,
+    [(j, f'orientation.{name}') for j, name in enumerate('xyzw')]
+    + [(IMU_ORIENTATION_COVARIANCE, 'orientation_covariance.0')]
+    + [(IMU_ANGULAR_VELOCITY + j, f'angular_velocity.{name}') for j, name in enumerate('xyz')])
+#: nav_msgs/Odometry: (stamp_ns, frame_id, (pose.pose.orientation x, y, z, w,
+#: twist.twist.angular x, y, z), child_frame_id).
+READ_ODOMETRY = FieldReader(
+    Odometry, ODOMETRY_DOUBLES,
+    [(ODOMETRY_ORIENTATION + j, f'pose.pose.orientation.{name}')
+     for j, name in enumerate('xyzw')]
+    + [(ODOMETRY_ANGULAR_VELOCITY + j, f'twist.twist.angular.{name}')
+       for j, name in enumerate('xyz')],
+    child_frame=True)

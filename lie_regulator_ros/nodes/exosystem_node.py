@@ -7,7 +7,9 @@ Publishes (relative names, frame ``world``), all stamped with the sample time t_
 * ``reference/velocity`` (Vector3Stamped): the inertial angular velocity °Omega_d = C w;
 * ``reference/acceleration`` (Vector3Stamped): its derivative C S w (for the feedforward
   baseline of the regulator only);
-* ``reference/attitude`` (geometry_msgs/QuaternionStamped): R_d, ground truth for evaluation.
+* ``reference/attitude`` (geometry_msgs/QuaternionStamped): R_d, ground truth for evaluation;
+* ``reference/pose`` (geometry_msgs/PoseStamped): the same X_d as a pose at the origin, the
+  type RViz2 and Foxglove display without configuration.
 
 Lockstep: the node follows ``/clock``; on t_k it advances its
 :class:`~lie_regulator_ros.sim.components.ReferenceGenerator` to step k and publishes; a
@@ -19,6 +21,7 @@ on the per-step path).
 from typing import Optional, Sequence
 
 from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import PoseStamped
 from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import Vector3Stamped
 import numpy as np
@@ -60,6 +63,7 @@ class ExosystemNode(LoopNode):
         self._payloads: list[bytes] = []
         self._vector_writer = cdr.vector3_writer(WORLD_FRAME)
         self._attitude_writer = cdr.quaternion_writer(WORLD_FRAME)
+        self._pose_writer = cdr.pose_writer(WORLD_FRAME)
         # [C; C S] w = (velocity C w, acceleration C S w) in one product
         self._vel_acc = np.vstack([exo.C, exo.C @ exo.S])
         self.stale = 0
@@ -71,6 +75,7 @@ class ExosystemNode(LoopNode):
         self._pub_vel = self.create_publisher(Vector3Stamped, 'reference/velocity', qos)
         self._pub_acc = self.create_publisher(Vector3Stamped, 'reference/acceleration', qos)
         self._pub_att = self.create_publisher(QuaternionStamped, 'reference/attitude', qos)
+        self._pub_pose = self.create_publisher(PoseStamped, 'reference/pose', qos)
         if self.timing == LOCKSTEP:
             self._clock_sub = self.create_subscription(Clock, '/clock', self._on_clock,
                                                        lockstep_qos(), raw=True)
@@ -90,7 +95,7 @@ class ExosystemNode(LoopNode):
             self._filled = False
 
     def _fill(self, stamp_ns: int) -> None:
-        """Serialise the current step's outputs (directions, velocity, acceleration, R_d)."""
+        """Serialise the step's outputs: directions, velocity, acceleration, R_d (twice)."""
         st = self.state
         sec, nanosec = cdr.split_stamp(stamp_ns)
         values = self.generator.directions(st).tolist()
@@ -100,8 +105,9 @@ class ExosystemNode(LoopNode):
         values.append(va[half:half + 3])
         encode = self._vector_writer.encode
         payloads = [encode(sec, nanosec, v) for v in values]
-        payloads.append(self._attitude_writer.encode(sec, nanosec,
-                                                     matrix_to_quaternion(st.X_d)))
+        q = matrix_to_quaternion(st.X_d)
+        payloads.append(self._attitude_writer.encode(sec, nanosec, q))
+        payloads.append(self._pose_writer.encode(sec, nanosec, q))
         self._payloads = payloads
         self._filled = True
 
@@ -109,7 +115,7 @@ class ExosystemNode(LoopNode):
         """Publish (or re-publish the unchanged) outputs of the current step."""
         if not self._filled:
             self._fill(self.steps.ns(self.k) if stamp is None else stamp_to_ns(stamp))
-        pubs = self._pub_dirs + [self._pub_vel, self._pub_acc, self._pub_att]
+        pubs = self._pub_dirs + [self._pub_vel, self._pub_acc, self._pub_att, self._pub_pose]
         for pub, payload in zip(pubs, self._payloads):
             pub.publish(payload)
 

@@ -7,12 +7,25 @@ rigid body, ``command/body_rate`` (geometry_msgs/TwistStamped, angular part) for
 kinematic plant.  Publishes, stamped with the sample time t_k:
 
 * ``measurements/direction_<i>`` (Vector3Stamped, frame ``base_link``): y_i = R^T X_d y°_i,
-  with optional seeded Gaussian noise;
-* ``imu`` (sensor_msgs/Imu, ``base_link``): angular_velocity = Omega; no orientation and no
-  linear acceleration (``orientation_covariance[0] = -1`` and
-  ``linear_acceleration_covariance[0] = -1``, REP 145);
-* ``ground_truth/attitude`` (QuaternionStamped, ``world``): R, for evaluation only;
+  with optional seeded Gaussian noise (not with ``publish_directions: false``, when
+  direction_sensor_node computes them from the estimator's attitude);
+* ``imu`` (sensor_msgs/Imu, ``base_link``): without an estimator (``estimator: false``)
+  the raw gyro, angular_velocity = Omega + bias + noise, no orientation and no linear
+  acceleration (``orientation_covariance[0] = -1`` and
+  ``linear_acceleration_covariance[0] = -1``, REP 145); with ``estimator: true`` the
+  estimator's output, as MAVROS ``imu/data``: orientation R exp(eps) (covariance the
+  white error's variance) and the bias-corrected rate Omega + residual bias + noise;
+* ``imu/data_raw`` (sensor_msgs/Imu, with ``estimator: true``): the raw gyro;
+* ``ground_truth/attitude`` (QuaternionStamped, ``world``) and ``ground_truth/pose``
+  (PoseStamped, ``world``, for RViz2 and Foxglove): R, for evaluation only;
 * ``/clock`` (rosgraph_msgs/Clock, lockstep only): the plant owns time.
+
+The sensor errors (gyro bias and random walk, estimator error) are the seeded processes of
+:class:`~lie_regulator_ros.sim.sensors.SensorErrors`, applied by the simulator's own kernel
+(``sim.kernels.plant_sense``); ``disturbance_torque`` is added to the command
+(:meth:`~lie_regulator_ros.sim.components.SampledPlant.advance`): a lockstep run sends
+the sampled simulator's numbers.  In real time the Imu runs at ``imu_rate_multiple``
+samples per control period (the directions and ground truth at the control rate).
 
 Lockstep step k: publish /clock t_k; when every reference direction stamped t_k is in,
 measure and publish; on the command stamped t_k advance by dt
@@ -30,6 +43,7 @@ import math
 import time
 from typing import Optional, Sequence
 
+from geometry_msgs.msg import PoseStamped
 from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import TwistStamped
 from geometry_msgs.msg import Vector3Stamped
@@ -43,7 +57,9 @@ from sensor_msgs.msg import Imu
 
 from .. import config
 from .. import lie
+from ..sim import kernels as sim_kernels
 from ..sim.components import PlantState, SampledPlant
+from ..sim.sensors import SensorErrors
 from . import cdr
 from .common import BODY_FRAME
 from .common import command_qos
@@ -94,6 +110,10 @@ class PlantNode(LoopNode):
         self.model = cfg.model
         self.state: PlantState = self.plant.initial_state()
         self.rng = np.random.default_rng(cfg.noise_seed)
+        self.sensors = SensorErrors(cfg, self.steps.dt)
+        self.estimator = cfg.estimator
+        self.imu_per_period = cfg.imu_rate_multiple
+        self.publish_directions = values['publish_directions']
         self.nu = config.build_directions(values).shape[0]
         self.k = 0
         duration = values['duration']
@@ -112,7 +132,17 @@ class PlantNode(LoopNode):
         # Outgoing messages: serialised per step into these templates (see .cdr).
         self._meas_writer = cdr.vector3_writer(BODY_FRAME)
         self._imu_writer = cdr.imu_rate_writer(BODY_FRAME, cfg.rate_noise_std ** 2)
+        # with an estimator: orientation (4), its covariance (9), the rate (3)
+        var = cfg.estimator_attitude_noise ** 2
+        self._orientation_cov = [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var]
+        fixed = {cdr.IMU_LINEAR_ACCELERATION_COVARIANCE: -1.0}
+        for j in (0, 4, 8):
+            fixed[cdr.IMU_ANGULAR_VELOCITY_COVARIANCE + j] = cfg.rate_noise_std ** 2
+        self._estimate_writer = cdr.StampedWriter(BODY_FRAME, cdr.IMU_DOUBLES, 0,
+                                                  cdr.IMU_ANGULAR_VELOCITY + 3, fixed)
         self._truth_writer = cdr.quaternion_writer(WORLD_FRAME)
+        self._pose_writer = cdr.pose_writer(WORLD_FRAME)
+        self._rate_out, self._q_out = np.empty(3), np.empty(4)
         self._clock_writer = cdr.ClockWriter()
         self._payloads: list[bytes] = []        # measurements, Imu, ground truth of step k
         self.stale = 0
@@ -123,10 +153,14 @@ class PlantNode(LoopNode):
         qos = sensor_qos(self.timing)
         self._pub_meas = [self.create_publisher(Vector3Stamped,
                                                 direction_topic('measurements', i), qos)
-                          for i in range(self.nu)]
+                          for i in range(self.nu)] if self.publish_directions else []
         self._pub_imu = self.create_publisher(Imu, 'imu', qos)
+        self._pub_raw = (self.create_publisher(Imu, 'imu/data_raw', qos) if self.estimator
+                         else None)
         self._pub_truth = self.create_publisher(QuaternionStamped, 'ground_truth/attitude', qos)
-        self._pubs_out = self._pub_meas + [self._pub_imu, self._pub_truth]
+        self._pub_pose = self.create_publisher(PoseStamped, 'ground_truth/pose', qos)
+        self._pubs_out = self._pub_meas + [self._pub_imu, self._pub_truth, self._pub_pose] + (
+            [self._pub_raw] if self._pub_raw is not None else [])
         self._subs_dirs = [
             self.create_subscription(Vector3Stamped, direction_topic('reference', i),
                                      lambda data, i=i: self._on_direction(i, data), qos,
@@ -147,8 +181,11 @@ class PlantNode(LoopNode):
             self._watchdog = self.create_timer(min(0.05, self.watchdog_period / 2.0),
                                                self._on_watchdog, clock=self._steady)
         else:
-            self.ticker = RealtimeTicker(self.steps.dt_ns)
-            self._timer = self.create_timer(self.steps.dt, self._on_timer)
+            # the IMU's rate: imu_rate_multiple ticks per control period
+            self._sub_k = 0
+            self.ticker = RealtimeTicker(self.steps.dt_ns // self.imu_per_period)
+            self._timer = self.create_timer(self.steps.dt / self.imu_per_period,
+                                            self._on_timer)
         self.get_logger().info(
             f'plant: {self.model}, {self.nu} directions, timing {self.timing}, '
             f'dt {self.steps.dt} s, duration '
@@ -169,9 +206,13 @@ class PlantNode(LoopNode):
         """
         missing = [s.topic_name for s in self._subs_dirs + [self._sub_cmd]
                    if s.get_publisher_count() == 0]
-        for pub in self._pub_meas + [self._pub_imu, self._pub_clock, self._pub_truth]:
+        for pub in self._pub_meas + [self._pub_imu, self._pub_clock, self._pub_truth,
+                                     self._pub_pose] + ([self._pub_raw] if self._pub_raw
+                                                        else []):
             need = len(self.get_subscriptions_info_by_topic(pub.topic_name))
-            if pub is not self._pub_truth:     # ground truth is for evaluation only
+            if pub in self._pub_meas or pub is self._pub_imu or pub is self._pub_clock:
+                # the loop's own topics need a peer; ground truth and the raw gyro only
+                # the subscribers the graph shows
                 need = max(need, 1)
             if pub.get_subscription_count() < need:
                 missing.append(pub.topic_name)
@@ -287,14 +328,34 @@ class PlantNode(LoopNode):
         self.finished_future.set_result(self.k)
 
     # ---------------------------------------------------------------------- measurement
+    def _imu_payloads(self, sec: int, nanosec: int, rate: list, bias: np.ndarray,
+                      eps: np.ndarray) -> list[bytes]:
+        """Return the Imu payloads of one sample: imu (and imu/data_raw with an estimator)."""
+        X = np.ascontiguousarray(self.state.X, dtype=float).reshape(9)
+        r = np.array(rate, dtype=float)
+        zero = np.zeros(3)
+        sim_kernels.plant_sense(X, r, zero, self.sensors.rate_offset(bias[None])[0], eps,
+                                self._rate_out, self._q_out)
+        if not self.estimator:
+            return [self._imu_writer.encode(sec, nanosec, self._rate_out.tolist())]
+        imu = self._estimate_writer.encode(sec, nanosec, self._q_out.tolist()
+                                           + self._orientation_cov + self._rate_out.tolist())
+        sim_kernels.plant_sense(X, r, zero, bias, eps, self._rate_out, self._q_out)
+        return [imu, self._imu_writer.encode(sec, nanosec, self._rate_out.tolist())]
+
     def _measure_and_publish(self, stamp_ns: int, inertial: list) -> None:
         y, rate = self.plant.measure_lists(self.state, inertial, self.rng)
+        if self.timing == LOCKSTEP:
+            bias, eps = (v[0] for v in self.sensors.periods(1))
+        else:
+            bias, eps = self.sensors.next_sample()      # one IMU sample per tick
         sec, nanosec = cdr.split_stamp(stamp_ns)
         encode = self._meas_writer.encode
-        payloads = [encode(sec, nanosec, v) for v in y]
-        payloads.append(self._imu_writer.encode(sec, nanosec, rate))
-        payloads.append(self._truth_writer.encode(sec, nanosec,
-                                                  matrix_to_quaternion(self.state.X)))
+        payloads = [encode(sec, nanosec, v) for v in y] if self.publish_directions else []
+        imu = self._imu_payloads(sec, nanosec, rate, bias, eps)
+        q = matrix_to_quaternion(self.state.X)
+        payloads += [imu[0], self._truth_writer.encode(sec, nanosec, q),
+                     self._pose_writer.encode(sec, nanosec, q)] + imu[1:]
         self._payloads = payloads
         self.measured = True
         self._progress()
@@ -324,15 +385,24 @@ class PlantNode(LoopNode):
 
     def _on_timer(self) -> None:
         now = self.get_clock().now()
-        k = self.ticker.due(now.nanoseconds, self.k)
-        while self.k < k:
+        K = self.imu_per_period
+        j = self.ticker.due(now.nanoseconds, self._sub_k)
+        while self._sub_k < j:
             command = self.applied_command(now.nanoseconds)
-            self.state = self.plant.advance(self.state, command, self.steps.dt)
-            self.k += 1
+            self.state = self.plant.advance(self.state, command, self.steps.dt / K)
+            self._sub_k += 1
+        self.k = self._sub_k // K
         if self.last_step is not None and self.k >= self.last_step:
             if not self.finished:
                 self._timer.cancel()
                 self._finish('')
+            return
+        if self._sub_k % K:
+            # an IMU sample between two control instants: the Imu only
+            rate = self.plant.measure_rate(self.state, self.rng).tolist()
+            for pub, payload in zip([self._pub_imu, self._pub_raw], self._imu_payloads(
+                    *cdr.split_stamp(now.nanoseconds), rate, *self.sensors.next_sample())):
+                pub.publish(payload)
             return
         if len(self._latest_dirs) == self.nu:
             self._measure_and_publish(

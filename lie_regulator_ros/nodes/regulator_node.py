@@ -3,6 +3,14 @@
 
 Subscribes only to what a vehicle measures: ``measurements/direction_<i>``
 (geometry_msgs/Vector3Stamped, body frame) and ``imu`` (sensor_msgs/Imu, angular rate only).
+With ``attitude_source: estimator`` it takes the vehicle estimator's attitude: from the
+same ``imu`` message's orientation (``attitude_topic_type: imu``, used when
+``orientation_covariance[0] != -1``, REP 145; an Imu without it is a rejected attitude,
+reason ``no_orientation``), or from ``attitude`` (geometry_msgs/QuaternionStamped) or
+``odom`` (nav_msgs/Odometry, child_frame_id = body_frame); the attitude is one more gated
+input (``attitude``: finite, unit within normalize_tolerance, fresh, in step), aligned with
+the rate by stamp (:func:`~lie_regulator_ros.control.regulator.estimator_attitude`), and
+the first estimate initialises the regulator (no X(0) needed).
 With ``feedforward: true`` (a baseline, off by default) it also subscribes to
 ``reference/velocity`` and ``reference/acceleration`` and uses the known reference velocity
 instead of its internal model.  Publishes, stamped with the measurement time t_k:
@@ -45,9 +53,11 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_msgs.msg import KeyValue
+from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import TwistStamped
 from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
@@ -61,11 +71,14 @@ from ..control.input_checks import DIRECTION
 from ..control.input_checks import HOLD_REASONS
 from ..control.input_checks import InputGate
 from ..control.input_checks import InputSpec
+from ..control.input_checks import QUATERNION
 from ..control.input_checks import RATE
 from ..control.input_checks import REASONS
 from ..control.input_checks import Selection
 from ..control.input_checks import VECTOR
 from ..control.regulator import ACCELERATION_KEY
+from ..control.regulator import ATTITUDE_KEY
+from ..control.regulator import estimator_attitude
 from ..control.regulator import RATE_KEY
 from ..control.regulator import safe_step
 from ..control.regulator import SampledRegulator
@@ -98,6 +111,11 @@ RESYNC_VOTES = 2
 #: Seconds between two logs of the same kind (rclpy throttle_duration_sec).
 LOG_THROTTLE_S = 2.0
 _IMU = RATE_KEY
+_ATT = ATTITUDE_KEY
+#: attitude_topic_type -> (message type, topic, reader) of an estimator's attitude.
+ATTITUDE_TOPICS = {'imu': (Imu, 'imu', cdr.READ_IMU_ESTIMATE),
+                   'quaternion': (QuaternionStamped, 'attitude', cdr.READ_QUATERNION),
+                   'odometry': (Odometry, 'odom', cdr.READ_ODOMETRY)}
 _VEL = VELOCITY_KEY
 _ACC = ACCELERATION_KEY
 
@@ -145,6 +163,12 @@ class RegulatorNode(LoopNode):
             i: InputSpec(DIRECTION, f'direction {i}', float(norms[i]), frame)
             for i in range(self.nu)}
         specs[_IMU] = InputSpec(RATE, 'imu', 1.0, frame)
+        self.estimator = values['attitude_source'] == 'estimator'
+        self.attitude_topic_type = values['attitude_topic_type']
+        if self.estimator:
+            # Imu: the body frame; QuaternionStamped / Odometry: their world frame (any)
+            specs[_ATT] = InputSpec(QUATERNION, 'attitude',
+                                    frame=frame if self.attitude_topic_type == 'imu' else '')
         if self.feedforward:
             specs[_VEL] = InputSpec(VECTOR, 'reference velocity', frame=WORLD_FRAME)
             specs[_ACC] = InputSpec(VECTOR, 'reference acceleration', frame=WORLD_FRAME)
@@ -179,6 +203,10 @@ class RegulatorNode(LoopNode):
         topics = {i: (Vector3Stamped, direction_topic('measurements', i), cdr.READ_VECTOR3)
                   for i in range(self.nu)}
         topics[_IMU] = (Imu, 'imu', cdr.READ_IMU_RATE)
+        if self.estimator and self.attitude_topic_type == 'imu':
+            topics[_IMU] = (Imu, 'imu', cdr.READ_IMU_ESTIMATE)
+        elif self.estimator:
+            topics[_ATT] = ATTITUDE_TOPICS[self.attitude_topic_type]
         if self.feedforward:
             topics[_VEL] = (Vector3Stamped, 'reference/velocity', cdr.READ_VECTOR3)
             topics[_ACC] = (Vector3Stamped, 'reference/acceleration', cdr.READ_VECTOR3)
@@ -223,6 +251,10 @@ class RegulatorNode(LoopNode):
             f'regulator: mode {mode}, law {cfg.law}, internal model '
             f'{values["internal_model"]} ({cfg.internal_model.state_dim} states)'
             + (', FEEDFORWARD baseline' if self.feedforward else '')
+            + (f', attitude from the estimator ({self.attitude_topic_type}, gain '
+               f'{cfg.estimator_gain:g})' if self.estimator else ', attitude from the gyro')
+            + (f', disturbance estimate (k_gamma {cfg.k_gamma:g})' if
+               cfg.disturbance_estimate else '')
             + f', timing {self.timing}, dt {self.steps.dt} s, input_timeout '
             f'{limits.timeout} s, command limit '
             + ('none' if limit is None else str(limit.tolist())))
@@ -300,17 +332,42 @@ class RegulatorNode(LoopNode):
     def on_raw(self, key: Any, data: bytes, read: cdr.StampedReader) -> None:
         """Take a serialised input (the subscriptions are raw; never raises)."""
         try:
-            stamp_ns, frame_id, value = read(data)
+            stamp_ns, frame_id, value, *child = read(data)
         except cdr.CdrError as err:
             self.received += 1
             self.gate.reject(key, 'malformed', str(err))
+            if key == _IMU and self.estimator and self.attitude_topic_type == 'imu':
+                self.gate.reject(_ATT, 'malformed', str(err))
             self._log_rejection()
             return
-        self.on_sample(key, stamp_ns, frame_id, value)
+        if read is cdr.READ_IMU_ESTIMATE:
+            # one Imu: the rate, and the estimator's attitude (REP 145: covariance[0] = -1
+            # means there is none)
+            self.on_sample(_IMU, stamp_ns, frame_id, value[5:8])
+            self.on_attitude(stamp_ns, frame_id, value[0:4], value[4] != -1.0)
+        elif read is cdr.READ_ODOMETRY:
+            body = self.gate.specs[_IMU].frame
+            if body and child and child[0] != body:
+                self.received += 1
+                self.gate.reject(_ATT, 'wrong_frame', f'child_frame_id {child[0]!r}, '
+                                 f'expected {body!r}')
+                self._log_rejection()
+                return
+            self.on_attitude(stamp_ns, frame_id, value[0:4], True)
+        elif key == _ATT:
+            self.on_attitude(stamp_ns, frame_id, value, True)
+        else:
+            self.on_sample(key, stamp_ns, frame_id, value)
+
+    def on_attitude(self, stamp_ns: int, frame_id: str, q: Sequence[float],
+                    present: bool) -> None:
+        """Take an estimator's attitude quaternion (x, y, z, w) (never raises)."""
+        # None: the gate rejects it ('no_orientation'), in sequence with the step's inputs
+        self.on_sample(_ATT, stamp_ns, frame_id, q if present else None)
 
     def on_sample(self, key: Any, stamp_ns: int, frame_id: str, value: Sequence[float]
                   ) -> None:
-        """Take one input sample (stamp in integer ns, its frame, 3 floats; never raises)."""
+        """Take one input sample (stamp in integer ns, its frame, its floats; never raises)."""
         try:
             self.received += 1
             self._any_input = True
@@ -489,8 +546,12 @@ class RegulatorNode(LoopNode):
     def _run_step(self, k: int, selection: Selection, dt: float, now_ns: int) -> None:
         """Run one step (or the safe hold) on the inputs of time now_ns; publish its outputs."""
         delta = self.state.delta
+        attitude = None
+        if self.estimator and selection.ok:
+            q, rate = self.gate.latest(_ATT), self.gate.latest(_IMU)
+            attitude = estimator_attitude(q[1], q[0], rate[1], rate[0])
         command, state, info, reason = safe_step(self.regulator, self.state, selection,
-                                                 self.nu, dt, self.feedforward)
+                                                 self.nu, dt, self.feedforward, attitude)
         self.state = state
         self.k = k
         self.steps_done += 1

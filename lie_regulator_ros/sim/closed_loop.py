@@ -262,8 +262,11 @@ def _sampled_so3(scenario: Scenario, n: int, dt: float, every: int,
 
     def run(k0: int, k1: int, noise_y: np.ndarray, noise_rate: np.ndarray) -> None:
         count = k1 - k0 + (1 if k1 == n else 0)
-        offsets, eps = sensors.periods(count) if sensors.active or use_estimate else (
-            empty, empty)
+        if sensors.active or use_estimate:
+            bias, eps = sensors.periods(count)
+            offsets = sensors.rate_offset(bias)
+        else:
+            offsets = eps = empty
         kernels.sampled_run(consts, gs, ps, rd, w, ref_stacked, *args, k0, k1, n, dt,
                             noise_y, noise_rate, offsets, eps, use_estimate, disturbance,
                             every, rec)

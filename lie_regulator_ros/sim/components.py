@@ -136,6 +136,9 @@ class SampledPlant:
         # SO(3): the compiled steps of sim.kernels (one vehicle per call, the plant node's
         # hot path).
         object.__setattr__(self, '_so3', self.group.name == 'SO3')
+        d = np.asarray(self.config.disturbance_torque, dtype=float)
+        object.__setattr__(self, '_disturbed', bool(np.any(d != 0.0)))
+        object.__setattr__(self, '_disturbance', d.tolist())
         object.__setattr__(self, 'kernel_inertia', (_NO_INERTIA, _NO_INERTIA) if body is None
                            else (np.ascontiguousarray(body.J.ravel(), dtype=float),
                                  np.ascontiguousarray(body.J_inv.ravel(), dtype=float)))
@@ -168,13 +171,18 @@ class SampledPlant:
             y = self._body_directions(state, inertial_directions)
         else:
             y = np.linalg.solve(state.X, np.asarray(inertial_directions, dtype=float).T).T
-        rate = state.rate
         cfg = self.config
         if rng is not None and cfg.direction_noise_std > 0.0:
             y = y + cfg.direction_noise_std * rng.standard_normal(y.shape)
+        return y, self.measure_rate(state, rng)
+
+    def measure_rate(self, state: PlantState,
+                     rng: Optional[np.random.Generator] = None) -> np.ndarray:
+        """Return the measured rate: the body rate plus the white gyro noise (if any)."""
+        cfg = self.config
         if rng is not None and cfg.rate_noise_std > 0.0:
-            rate = rate + cfg.rate_noise_std * rng.standard_normal(rate.shape)
-        return y, rate
+            return state.rate + cfg.rate_noise_std * rng.standard_normal(state.rate.shape)
+        return state.rate
 
     @staticmethod
     def _body_directions(state: PlantState, inertial) -> np.ndarray:
@@ -202,9 +210,18 @@ class SampledPlant:
         return y.tolist(), rate.tolist()
 
     def advance(self, state: PlantState, command: np.ndarray, dt: float) -> PlantState:
-        """Apply `command` (torque or body velocity, (k,)) held over dt (s)."""
+        """
+        Apply `command` (torque or body velocity, (k,)) held over dt (s).
+
+        A rigid body feels the command plus the configured disturbance_torque (a constant
+        body-frame torque: centre-of-gravity offset, motor mismatch).
+        """
         v = (command.tolist() if isinstance(command, np.ndarray) else
              list(command) if isinstance(command, (list, tuple)) else None)
+        if self.body is not None and self._disturbed:
+            if v is not None and len(v) == 3:
+                v = [c + d for c, d in zip(v, self._disturbance)]
+            command = np.asarray(command, dtype=float) + self.config.disturbance_torque
         if self._so3 and v is not None and len(v) == 3 and state.X.shape == (3, 3) and \
                 all(type(c) is float for c in v):
             # Compiled path; anything non-finite takes the checked numpy path (which raises).

@@ -239,10 +239,10 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
     Per period k: y = R^T R_d y° (+ noise_y[k - k0]), rate = Omega (+ noise_rate[k - k0])
     (+ offsets[k - k0], the gyro bias or the estimator's residual bias: :func:`imu_rate`),
     the estimator attitude R exp(eps[k - k0]) (:func:`attitude_estimate`) given to the
-    regulator when use_estimate, the regulator step of ``control.kernels`` (state gs), then the plant
-    held at the command plus the disturbance torque (3,) over dt and the reference
-    advanced by dt.  The states are updated in place: gs (the
-    regulator's), ps = (R (9), Omega (3)), rd = R_d (9), w.  Rows of rec (at k % every == 0
+    regulator when use_estimate, the regulator step of ``control.kernels`` (state gs),
+    then the plant held at the command plus the disturbance torque (3,) over dt and the
+    reference advanced by dt.  The states are updated in place: gs (the regulator's),
+    ps = (R (9), Omega (3)), rd = R_d (9), w.  Rows of rec (at k % every == 0
     and k = n; row k // every, the last row for k = n): t, X (9), X_d (9), rate (3), delta
     (m), w (m_w), command (3), Omega^c (3), the regulator's attitude after its step (9).
     Noise, offset and eps arrays are empty when there is none.

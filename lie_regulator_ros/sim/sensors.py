@@ -59,11 +59,13 @@ class SensorErrors:
         Return (bias, eps, residual) of the next `count` IMU samples, each (count, 3).
 
         bias: the raw gyro's bias b_s; eps: the estimator attitude error (rotation
-        vector); residual: the estimator rate's residual bias (constant).
+        vector); residual: the estimator rate's residual bias (constant).  Every sample
+        draws the same normals whatever is configured, so the stream does not depend on it.
         """
         z = self._rng.standard_normal((count, DRAWS))
-        bias = self._bias + np.cumsum(self._q_bias * z[:, 0:3], axis=0)
-        drift = self._drift + np.cumsum(self._q_drift * z[:, 3:6], axis=0)
+        # running sums from the last value: the same additions whatever the call sizes
+        bias = np.cumsum(np.vstack([self._bias, self._q_bias * z[:, 0:3]]), axis=0)[1:]
+        drift = np.cumsum(np.vstack([self._drift, self._q_drift * z[:, 3:6]]), axis=0)[1:]
         if count:
             self._bias, self._drift = bias[-1].copy(), drift[-1].copy()
         self._next += count
@@ -72,14 +74,30 @@ class SensorErrors:
                                    (count, 3))
         return bias, eps, np.ascontiguousarray(residual)
 
+    def next_sample(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return (bias, eps) of the next IMU sample, (3,) each (eps zero without estimator)."""
+        bias, eps, _ = self.samples(1)
+        return bias[0], (eps[0] if self.cfg.estimator else np.zeros(3))
+
+    def rate_offset(self, bias: np.ndarray) -> np.ndarray:
+        """
+        Return what the ``imu`` rate carries besides Omega and the white noise, (count, 3).
+
+        The gyro bias (a vehicle without an estimator: the raw gyro), or the estimator's
+        residual bias (its bias-corrected rate).
+        """
+        if self.cfg.estimator:
+            return np.ascontiguousarray(np.broadcast_to(
+                np.asarray(self.cfg.estimator_rate_bias, dtype=float), bias.shape))
+        return bias
+
     def periods(self, count: int) -> tuple[np.ndarray, np.ndarray]:
         """
-        Return (rate offset, eps) at the next `count` control instants, each (count, 3).
+        Return (bias, eps) at the next `count` control instants, each (count, 3).
 
         The control instant k is IMU sample k K (the samples between are drawn and, in the
-        lockstep loop and the simulator, not sent).  rate offset: what the regulator's
-        ``imu`` rate carries besides Omega and the white noise (module docstring); eps:
-        the estimator attitude error, zeros without an estimator.
+        lockstep loop and the simulator, not sent).  bias: the raw gyro's bias; eps: the
+        estimator attitude error, zeros without an estimator.
         """
         K = self.per_period
         # sample indices of the control instants among the draws of this call
@@ -89,7 +107,7 @@ class SensorErrors:
         else:
             n = count * K
             picks = np.arange(1, count + 1) * K - 1
-        bias, eps, residual = self.samples(n)
-        if self.cfg.estimator:
-            return np.ascontiguousarray(residual[picks]), np.ascontiguousarray(eps[picks])
-        return np.ascontiguousarray(bias[picks]), np.zeros((count, 3))
+        bias, eps, _ = self.samples(n)
+        if not self.cfg.estimator:
+            eps = np.zeros_like(eps)
+        return np.ascontiguousarray(bias[picks]), np.ascontiguousarray(eps[picks])

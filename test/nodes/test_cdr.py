@@ -3,12 +3,14 @@
 import math
 import struct
 
+from geometry_msgs.msg import PoseStamped
 from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import TwistStamped
 from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from nav_msgs.msg import Odometry
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
@@ -156,6 +158,17 @@ def test_arbitrary_bytes_give_a_sample_or_cdr_error(data):
         except cdr.CdrError:
             continue
         assert isinstance(stamp, int) and isinstance(frame, str) and len(values) == 3
+    for reader, n in ((cdr.READ_QUATERNION, 4), (cdr.READ_IMU_ESTIMATE, 8),
+                      (cdr.READ_ODOMETRY, 7)):
+        try:
+            sample = reader(data)
+        except cdr.CdrError:
+            continue
+        stamp, frame, values = sample[:3]
+        assert isinstance(stamp, int) and isinstance(frame, str) and len(values) == n
+        assert all(isinstance(v, float) for v in values)
+        if reader is cdr.READ_ODOMETRY:
+            assert len(sample) == 4 and isinstance(sample[3], str)
     try:
         assert isinstance(cdr.read_clock(data), int)
     except cdr.CdrError:
@@ -228,3 +241,145 @@ def test_diagnostic_array_encoding(frame, sec, nsec, statuses):
     assert deserialize_message(data, DiagnosticArray) == msg
     assert len(data) == len(serialize_message(msg))
     assert data == cdr.encode_diagnostic_array(deserialize_message(data, DiagnosticArray))
+
+
+# ------------------------------------------------------- a vehicle estimator's attitude
+def _big_endian(data, n_strings, n_doubles):
+    """Return a plain CDR little-endian payload (strings, then doubles) as big-endian."""
+    out = bytearray(data)
+    out[:4] = bytes(4)
+    struct.pack_into('>iI', out, 4, *struct.unpack_from('<iI', data, 4))
+    at = 12
+    for _ in range(n_strings):
+        at += -(at - 4) % 4
+        (length,) = struct.unpack_from('<I', data, at)
+        struct.pack_into('>I', out, at, length)
+        at += 4 + length
+    at += -(at - 4) % 8
+    assert at + 8 * n_doubles == len(data)
+    struct.pack_into(f'>{n_doubles}d', out, at, *struct.unpack_from(f'<{n_doubles}d', data, at))
+    return bytes(out)
+
+
+def _other_encapsulation(data):
+    """Return the payload as PL_CDR_LE (00 03): not plain CDR, so read through rclpy."""
+    return b'\x00\x03' + data[2:]
+
+
+def _all_paths(reader, msg_type, msg, n_strings, n_doubles, expected):
+    """Check the reader gives `expected` from rclpy's bytes, big-endian and the fallback."""
+    data = serialize_message(msg)
+    assert reader(data) == expected
+    big = _big_endian(data, n_strings, n_doubles)
+    assert deserialize_message(big, msg_type) == msg        # the conversion is right
+    assert reader(big) == expected
+    assert reader(_other_encapsulation(data)) == expected
+
+
+QUAT = st.tuples(FLOATS, FLOATS, FLOATS, FLOATS)
+
+
+@settings(max_examples=200, deadline=None)
+@given(frame=FRAMES, child=FRAMES, sec=SECS, nsec=NSECS, q=QUAT, cov=FLOATS, v=VEC3,
+       other=VEC3)
+def test_estimator_readers_read_rclpy_serialised_messages(frame, child, sec, nsec, q, cov, v,
+                                                          other):
+    ns = sec * 1_000_000_000 + nsec
+    msg = _header(Imu(), frame, sec, nsec)
+    _set(msg.orientation, 'xyzw', q)
+    msg.orientation_covariance[0] = cov
+    msg.orientation_covariance[1] = other[0]              # neighbours must not leak in
+    msg.angular_velocity_covariance[0] = other[1]
+    _set(msg.angular_velocity, 'xyz', v)
+    _set(msg.linear_acceleration, 'xyz', other)
+    _all_paths(cdr.READ_IMU_ESTIMATE, Imu, msg, 1, cdr.IMU_DOUBLES,
+               (ns, frame, (*q, cov, *v)))
+
+    msg = _header(QuaternionStamped(), frame, sec, nsec)
+    _set(msg.quaternion, 'xyzw', q)
+    _all_paths(cdr.READ_QUATERNION, QuaternionStamped, msg, 1, 4, (ns, frame, q))
+
+    msg = _header(Odometry(), frame, sec, nsec)
+    msg.child_frame_id = child
+    _set(msg.pose.pose.orientation, 'xyzw', q)
+    _set(msg.pose.pose.position, 'xyz', other)
+    _set(msg.twist.twist.angular, 'xyz', v)
+    _set(msg.twist.twist.linear, 'xyz', other)
+    msg.pose.covariance[35] = cov
+    msg.twist.covariance[0] = other[2]
+    _all_paths(cdr.READ_ODOMETRY, Odometry, msg, 2, cdr.ODOMETRY_DOUBLES,
+               (ns, frame, (*q, *v), child))
+
+
+@settings(max_examples=100, deadline=None)
+@given(frame=FRAMES, sec=SECS, nsec=NSECS, q=QUAT, v=VEC3)
+def test_estimator_readers_read_the_writers(frame, sec, nsec, q, v):
+    ns = sec * 1_000_000_000 + nsec
+    assert cdr.READ_QUATERNION(cdr.quaternion_writer(frame).encode(sec, nsec, q)) == \
+        (ns, frame, q)
+    # The plant's Imu: no orientation (covariance[0] = -1), orientation the default.
+    data = cdr.imu_rate_writer(frame, 0.5).encode(sec, nsec, v)
+    assert cdr.READ_IMU_ESTIMATE(data) == (ns, frame, (0.0, 0.0, 0.0, 1.0, -1.0, *v))
+
+
+def _padding(frame):
+    """Return the byte range of the alignment padding between frame_id and the doubles."""
+    end = 16 + len(frame.encode('utf-8')) + 1
+    return end, end + (-(end - 4) % 8)
+
+
+@settings(max_examples=200, deadline=None)
+@given(frame=FRAMES, sec=SECS, nsec=NSECS, q=QUAT)
+def test_pose_writer_gives_rclpy_bytes(frame, sec, nsec, q):
+    """
+    Check a pose of this orientation at the origin gives rclpy's bytes.
+
+    rclpy's serialize_message leaves the alignment padding uninitialised (garbage seen in
+    practice), so those bytes are compared with zero instead of with rclpy's.
+    """
+    ref = _header(PoseStamped(), frame, sec, nsec)
+    _set(ref.pose.orientation, 'xyzw', q)
+    data = cdr.pose_writer(frame).encode(sec, nsec, q)
+    expected = serialize_message(ref)
+    start, stop = _padding(frame)
+    assert len(data) == len(expected)
+    assert data[:start] == expected[:start] and data[stop:] == expected[stop:]
+    assert not any(data[start:stop])
+    assert deserialize_message(data, PoseStamped) == ref
+    assert deserialize_message(_big_endian(data, 1, cdr.POSE_DOUBLES), PoseStamped) == ref
+
+
+def test_malformed_odometry_raises_cdr_error_naming_the_type_and_field():
+    msg = _header(Odometry(), 'odom', 1, 2)
+    msg.child_frame_id = 'base_link'
+    data = serialize_message(msg)
+    for n in range(len(data)):
+        with pytest.raises(cdr.CdrError, match='nav_msgs/Odometry'):
+            cdr.READ_ODOMETRY(data[:n])
+    child_at = _padding('odom')[0] + 3                 # 'odom\0', pad to 4, length field
+    assert struct.unpack_from('<I', data, child_at)[0] == len('base_link') + 1
+    bad = bytearray(data)
+    bad[child_at + 4 + len('base_link')] = 0x41        # the NUL of child_frame_id
+    with pytest.raises(cdr.CdrError, match='child_frame_id is not a NUL-terminated'):
+        cdr.READ_ODOMETRY(bytes(bad))
+    bad = bytearray(data)
+    bad[child_at + 4] = 0xff
+    with pytest.raises(cdr.CdrError, match='child_frame_id is not UTF-8'):
+        cdr.READ_ODOMETRY(bytes(bad))
+    bad = bytearray(data)
+    struct.pack_into('<I', bad, child_at, 10_000)
+    with pytest.raises(cdr.CdrError, match='Odometry: child_frame_id .*length field 10000'):
+        cdr.READ_ODOMETRY(bytes(bad))
+    with pytest.raises(cdr.CdrError, match='nav_msgs/Odometry: not deserialisable'):
+        cdr.READ_ODOMETRY(_other_encapsulation(data[:40]))
+    imu = serialize_message(Imu())
+    for n in range(len(imu)):
+        with pytest.raises(cdr.CdrError, match='sensor_msgs/Imu'):
+            cdr.READ_IMU_ESTIMATE(imu[:n])
+
+
+def test_field_reader_refuses_unordered_fields():
+    with pytest.raises(ValueError, match='increasing indices'):
+        cdr.FieldReader(Imu, cdr.IMU_DOUBLES, [(3, 'orientation.w'), (0, 'orientation.x')])
+    with pytest.raises(ValueError, match='increasing indices'):
+        cdr.FieldReader(Imu, cdr.IMU_DOUBLES, [(cdr.IMU_DOUBLES, 'orientation.x')])

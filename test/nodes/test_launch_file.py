@@ -49,3 +49,55 @@ def test_launch_file_names_existing_executables_and_params_files():
     assert {'Node', 'LaunchDescription', 'DeclareLaunchArgument',
             'get_package_share_directory'} <= imported
     assert 'scenario' in _strings(tree)
+
+
+VEHICLE_LAUNCH = REPO / 'launch' / 'vehicle_estimator.launch.py'
+
+
+def _constants(tree):
+    names = {}
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 \
+                and isinstance(node.targets[0], ast.Name):
+            try:
+                names[node.targets[0].id] = ast.literal_eval(node.value)
+            except ValueError:
+                pass
+    return names
+
+
+def test_vehicle_estimator_launch_file():
+    """Exosystem, direction sensor, regulator; plant_node only if simulate (no directions)."""
+    tree = ast.parse(VEHICLE_LAUNCH.read_text(), str(VEHICLE_LAUNCH))
+    names = _constants(tree)
+    assert names['PACKAGE'] == 'lie_regulator_ros'
+    assert names['EXECUTABLES'] == ('exosystem_node', 'direction_sensor_node',
+                                    'regulator_node')
+    assert names['SIMULATED'] == 'plant_node'
+    scripts = console_scripts()
+    for exe in names['EXECUTABLES'] + (names['SIMULATED'],):
+        assert exe in scripts, exe
+    assert names['DEFAULT_SCENARIO'] == 'paper_so3_vehicle.yaml'
+    assert (REPO / 'config' / names['DEFAULT_SCENARIO']).is_file()
+    # The override is a plant parameter of the table.
+    from lie_regulator_ros.config import PARAMETERS
+    assert names['PLANT_OVERRIDES'] == {'publish_directions': False}
+    assert 'publish_directions' in {p.name for p in PARAMETERS['plant']}
+    strings = _strings(tree)
+    assert {'scenario', 'simulate', 'namespace', 'true'} <= strings
+    imported = {alias.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
+                for alias in n.names}
+    assert {'Node', 'LaunchDescription', 'DeclareLaunchArgument', 'IfCondition',
+            'get_package_share_directory'} <= imported
+    # plant_node is the one Node with a condition, IfCondition of the simulate argument.
+    conditioned = [call for call in ast.walk(tree) if isinstance(call, ast.Call)
+                   and any(k.arg == 'condition' for k in call.keywords)]
+    assert len(conditioned) == 1
+    call = conditioned[0]
+    assert isinstance(call.func, ast.Name) and call.func.id == 'Node'
+    keywords = {k.arg: k.value for k in call.keywords}
+    assert ast.unparse(keywords['executable']) == 'SIMULATED'
+    assert ast.unparse(keywords['condition']) == "IfCondition(LaunchConfiguration('simulate'))"
+    assert ast.unparse(keywords['parameters']) == '[params_file, PLANT_OVERRIDES]'
+    functions = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert 'generate_launch_description' in functions
