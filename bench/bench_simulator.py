@@ -160,6 +160,38 @@ def se2_rows(quick: bool) -> tuple[list, dict]:
                    'max_final_difference': err}
 
 
+#: Issue 15: the vehicle file's max tr(I - R_e) over the last 50 s of 400 s (sampled), and
+#: how much worse the gyro-only baseline must be.
+VEHICLE_TARGET = 1e-4
+GYRO_ONLY_FACTOR = 100.0
+
+
+def vehicle_rows(quick: bool) -> tuple[list, dict]:
+    """Rows of the vehicle scenario files beside the nominal one (sampled mode, 400 s)."""
+    config = Path(harness.SCENARIO).parent
+    duration = 100.0 if quick else 400.0
+    found = {}
+    for key, name in (('nominal', 'paper_so3_backstepping.yaml'),
+                      ('vehicle', 'paper_so3_vehicle.yaml'),
+                      ('gyro_only', 'paper_so3_vehicle_gyro_only.yaml')):
+        tr = simulate(load_scenario(config / name), mode='sampled', duration=duration)
+        err = tr.metrics['attitude_error']
+        found[key] = {'file': name, 'max_last_50s': float(err[tr.t >= duration - 50.0].max()),
+                      'final': float(err[-1]), 'wall_s': tr.wall_time_s}
+    v, g, nom = found['vehicle'], found['gyro_only'], found['nominal']
+    factor = g['max_last_50s'] / v['max_last_50s']
+    rows = [harness.row(
+        f'Vehicle file, sampled {duration:g} s: max tr(I - R_e) over the last 50 s '
+        '(estimator attitude, d_hat; nominal beside it)',
+        f"{v['max_last_50s']:.2e} (nominal {nom['max_last_50s']:.2e})",
+        f"{g['max_last_50s']:.2e} (gyro-only baseline)", factor,
+        f'< {VEHICLE_TARGET:g}, baseline >= {GYRO_ONLY_FACTOR:g}x worse',
+        v['max_last_50s'] < VEHICLE_TARGET and factor >= GYRO_ONLY_FACTOR,
+        vehicle=v['max_last_50s'], gyro_only=g['max_last_50s'],
+        nominal=nom['max_last_50s'])]
+    return rows, found
+
+
 def max_error(errors: dict) -> float:
     """Return the largest of the final-state errors."""
     return max(errors.values())
@@ -265,6 +297,8 @@ def run(quick: bool) -> dict:
         real_time_factor=duration / paper['wall_s']))
     se2, details['se2'] = se2_rows(quick)
     rows += se2
+    vehicle, details['vehicle'] = vehicle_rows(quick)
+    rows += vehicle
     # Start-up: compiling against loading the kernels (issue 14, item 5).
     starts = start_times(harness.SCENARIO)
     details['start_times'] = starts

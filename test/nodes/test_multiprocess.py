@@ -11,7 +11,10 @@ after logging its shutdown line.
 Horizon 100 s of simulated time (10 000 lockstep steps, ~30 s here): the sampled-data loop
 takes tr(I - R_e) from 3.9 to at most 3e-3 over [90 s, 100 s] and 5e-4 at 100 s (simulator
 with the default linear command prediction; 1e-6 by 300 s), and the lockstep run over
-processes must equal the simulator to 1e-9.
+processes must equal the simulator to 1e-9.  The vehicle file (config/paper_so3_vehicle.yaml:
+estimator attitude, biased gyro, disturbance torque and its estimate) runs unchanged, and
+an outside observer of ground truth and reference sees tr(I - R_e) fall below 1e-3 within
+100 s (the issue's target; 43.5 s here, with the transient's later swings under 3e-3).
 """
 
 import os
@@ -35,6 +38,8 @@ EXECUTABLES = ('exosystem_node', 'plant_node', 'regulator_node')
 # closed_loop_node: the same three nodes in one process (manual composition).
 CONFIGURATIONS = {'three_processes': EXECUTABLES, 'one_process': ('closed_loop_node',)}
 DURATION = 100.0
+VEHICLE = REPO / 'config' / 'paper_so3_vehicle.yaml'
+FILES = {'paper': BACKSTEPPING, 'vehicle': VEHICLE}
 
 
 def _command(exe):
@@ -48,8 +53,10 @@ def _command(exe):
 # Three DDS processes on a loaded 2-core machine: one rerun absorbs a rare slow shutdown
 # (seen once in CI: a regulator_node not out 30 s after SIGINT); a real failure fails twice.
 @pytest.mark.flaky(reruns=1, reruns_delay=2)
+@pytest.mark.parametrize('scenario', FILES)
 @pytest.mark.parametrize('configuration', CONFIGURATIONS)
-def test_processes_converge_and_exit_cleanly(ros_context, ros_env, configuration):
+def test_processes_converge_and_exit_cleanly(ros_context, ros_env, configuration, scenario):
+    params_file = FILES[scenario]
     steps = StepClock(1.0, 0.01)
     monitor = LoopMonitor(steps, context=ros_context)
     executor = make_executor(ros_context)
@@ -58,7 +65,7 @@ def test_processes_converge_and_exit_cleanly(ros_context, ros_env, configuration
     procs = {}
     try:
         for exe in CONFIGURATIONS[configuration]:
-            args = _command(exe) + ['--ros-args', '--params-file', str(BACKSTEPPING)]
+            args = _command(exe) + ['--ros-args', '--params-file', str(params_file)]
             if exe in ('plant_node', 'closed_loop_node'):
                 # start_delay: the monitor in this process may be discovered last.
                 args += ['-p', f'duration:={DURATION}', '-p', 'start_delay:=4.0']
@@ -107,11 +114,19 @@ def test_processes_converge_and_exit_cleanly(ros_context, ros_env, configuration
     # histories then overwrite what it has not acknowledged (7 % lost in a CI run).
     share = 0.95 if configuration == 'three_processes' else 0.5
     assert len(ks) >= share * (n + 1) and ks[-1] == n, (len(ks), n)
-    sim = simulate(config.load_scenario(BACKSTEPPING), mode='sampled', duration=DURATION)
+    sim = simulate(config.load_scenario(params_file), mode='sampled', duration=DURATION)
     print(f"max |ROS - simulator| of tr(I - R_e): "
           f"{np.max(np.abs(err - sim.metrics['attitude_error'][ks])):.1e}")
     np.testing.assert_allclose(err, sim.metrics['attitude_error'][ks], atol=1e-9)
     t = ks * steps.dt
     last = t >= DURATION - 10.0
-    assert err[0] > 3.5
+    # the observer may discover the loop a few steps late: the start is the simulator's
+    assert sim.metrics['attitude_error'][0] > 3.5 and ks[0] <= 0.05 * n, ks[0]
+    if scenario == 'vehicle':
+        below = t[np.argmax(err < 1e-3)]
+        print(f'vehicle: tr(I - R_e) < 1e-3 from t = {below:.2f} s; max over the last 10 s '
+              f'{err[last].max():.2e}')
+        assert np.any(err < 1e-3), 'never below 1e-3 within 100 s'
+        assert err[last].max() < 5e-3, err[last].max()      # as the paper's file
+        return
     assert err[last].max() < 5e-3 and err[-1] < 1e-3, (err[last].max(), err[-1])
