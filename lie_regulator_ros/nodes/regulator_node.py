@@ -274,6 +274,7 @@ class RegulatorNode(LoopNode):
         self.hold_reason = ''
         self.hold_detail = ''
         self._any_input = False
+        self._estimate_used = False     # an estimator's attitude has been stepped on
         self._next_diag_ns: Optional[int] = None     # ROS time of the next diagnostics
         self._pending_since: Optional[float] = None    # monotonic time of its first input
 
@@ -342,16 +343,21 @@ class RegulatorNode(LoopNode):
             return
         if read is cdr.READ_IMU_ESTIMATE:
             # one Imu: the rate, and the estimator's attitude (REP 145: covariance[0] = -1
-            # means there is none)
-            self.on_sample(_IMU, stamp_ns, frame_id, value[5:8])
-            self.on_attitude(stamp_ns, frame_id, value[0:4], value[4] != -1.0)
+            # means there is none).  Real time: the attitude first, so that the step the
+            # rate's arrival triggers uses this Imu's attitude (lockstep: the rate first,
+            # a resynchronisation happens on it).
+            rate, q, present = value[5:8], value[0:4], value[4] != -1.0
+            if self.timing != LOCKSTEP:
+                self.on_attitude(stamp_ns, frame_id, q, present)
+            self.on_sample(_IMU, stamp_ns, frame_id, rate)
+            if self.timing == LOCKSTEP:
+                self.on_attitude(stamp_ns, frame_id, q, present)
         elif read is cdr.READ_ODOMETRY:
             body = self.gate.specs[_IMU].frame
             if body and child and child[0] != body:
-                self.received += 1
-                self.gate.reject(_ATT, 'wrong_frame', f'child_frame_id {child[0]!r}, '
-                                 f'expected {body!r}')
-                self._log_rejection()
+                # rejected in sequence (lockstep: its step need not wait for the deadline)
+                self.on_sample(_ATT, stamp_ns, frame_id, None, reject=(
+                    'wrong_frame', f'child_frame_id {child[0]!r}, expected {body!r}'))
                 return
             self.on_attitude(stamp_ns, frame_id, value[0:4], True)
         elif key == _ATT:
@@ -365,26 +371,32 @@ class RegulatorNode(LoopNode):
         # None: the gate rejects it ('no_orientation'), in sequence with the step's inputs
         self.on_sample(_ATT, stamp_ns, frame_id, q if present else None)
 
-    def on_sample(self, key: Any, stamp_ns: int, frame_id: str, value: Sequence[float]
-                  ) -> None:
-        """Take one input sample (stamp in integer ns, its frame, its floats; never raises)."""
+    def on_sample(self, key: Any, stamp_ns: int, frame_id: str, value: Sequence[float],
+                  reject: Optional[tuple[str, str]] = None) -> None:
+        """
+        Take one input sample (stamp in integer ns, its frame, its floats; never raises).
+
+        reject: (reason, detail) of a sample already found invalid (it is sequenced and
+        counted as such).
+        """
         try:
             self.received += 1
             self._any_input = True
             if self.timing != LOCKSTEP:
                 now_ns = self.get_clock().now().nanoseconds
-                verdict = self.gate.offer(key, value, stamp_ns, frame_id, now_ns=now_ns)
+                verdict = (self.gate.reject(key, *reject) if reject is not None else
+                           self.gate.offer(key, value, stamp_ns, frame_id, now_ns=now_ns))
                 if verdict.ok:
                     self._realtime_step(now_ns, on_arrival=True)
                 elif verdict.reason != 'duplicate':
                     self._log_rejection()
                 return
-            self._lockstep_input(key, value, stamp_ns, frame_id)
+            self._lockstep_input(key, value, stamp_ns, frame_id, reject)
         except Exception as err:  # noqa: B902 - a callback must never raise
             self._callback_error(f'input {key}', err)
 
     def _lockstep_input(self, key: Any, value: Sequence[float], stamp_ns: int,
-                        frame_id: str) -> None:
+                        frame_id: str, reject: Optional[tuple[str, str]] = None) -> None:
         """Sequence one lockstep input (docs/safety.md, 'Lockstep')."""
         j = self.steps.step_of_ns(stamp_ns)
         if j is None:
@@ -417,7 +429,8 @@ class RegulatorNode(LoopNode):
             self._pending_step = j
             self._pending_since = time.monotonic()
         self._received.add(key)
-        verdict = self.gate.offer(key, value, stamp_ns, frame_id)
+        verdict = (self.gate.reject(key, *reject) if reject is not None else
+                   self.gate.offer(key, value, stamp_ns, frame_id))
         if not verdict.ok and verdict.reason != 'duplicate':
             self._log_rejection()
         if len(self._received) == len(self._keys):
@@ -546,12 +559,19 @@ class RegulatorNode(LoopNode):
     def _run_step(self, k: int, selection: Selection, dt: float, now_ns: int) -> None:
         """Run one step (or the safe hold) on the inputs of time now_ns; publish its outputs."""
         delta = self.state.delta
+        state = self.state
         attitude = None
         if self.estimator and selection.ok:
             q, rate = self.gate.latest(_ATT), self.gate.latest(_IMU)
             attitude = estimator_attitude(q[1], q[0], rate[1], rate[0])
-        command, state, info, reason = safe_step(self.regulator, self.state, selection,
+            if not self._estimate_used and state.last_rate is not None:
+                # safe holds came before the first estimate: it still initialises the
+                # attitude (no previous rate: no complementary filter on X(0))
+                state = state.replace(last_rate=None)
+        command, state, info, reason = safe_step(self.regulator, state, selection,
                                                  self.nu, dt, self.feedforward, attitude)
+        if attitude is not None and not reason:
+            self._estimate_used = True
         self.state = state
         self.k = k
         self.steps_done += 1

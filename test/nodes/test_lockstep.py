@@ -67,7 +67,8 @@ def test_lockstep_equals_sampled_simulator(ros_domain_id, path):
     assert err[0] > 3.5 and err[-1] < 0.05, (err[0], err[-1])
 
 
-def test_vehicle_lockstep_equals_sampled_simulator(ros_domain_id):
+@pytest.mark.parametrize('name', ['paper_so3_vehicle.yaml', 'paper_so3_vehicle_gyro_only.yaml'])
+def test_vehicle_lockstep_equals_sampled_simulator(ros_domain_id, name):
     """
     The vehicle file over ROS (estimator attitude in Imu.orientation, biased gyro on
     imu/data_raw, disturbance torque, d_hat) equals the sampled simulator.
@@ -76,12 +77,13 @@ def test_vehicle_lockstep_equals_sampled_simulator(ros_domain_id):
     commands (which see the estimated attitude and rate) agree to round-off.
     """
     duration = 3.0
-    result = demo.run_lockstep(str(VEHICLE), duration, domain_id=ros_domain_id,
+    path = VEHICLE.parent / name
+    result = demo.run_lockstep(str(path), duration, domain_id=ros_domain_id,
                                executor_kind='events', full_monitor=True, timeout=60.0)
     assert result is not None and result['completed']
-    diffs, tr = _compare(result, VEHICLE, duration)
+    diffs, tr = _compare(result, path, duration)
     assert max(diffs.values()) <= TOL, diffs
-    # the estimator's attitude error and the bias are in the loop: X_hat != X
+    # the estimator's error, or the integrated gyro bias, is in the loop: X_hat != X
     assert np.max(np.abs(tr.states['X_hat'] - tr.states['X'])) > 1e-4
 
 

@@ -10,13 +10,18 @@ only.  The watchdog ticks every control period, but at 1 kHz every 10 ms.
 """
 
 import math
+import time
 
 from geometry_msgs.msg import Vector3Stamped
+import numpy as np
 import pytest
+import rclpy
 from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
 from lie_regulator_ros.nodes.common import ns_to_stamp
+from lie_regulator_ros.nodes.plant_node import PlantNode
 from lie_regulator_ros.nodes.regulator_node import RegulatorNode
 
 from .conftest import BACKSTEPPING
@@ -131,7 +136,6 @@ def test_realtime_plant_applies_zero_after_the_command_timeout(ros_context, time
     from geometry_msgs.msg import WrenchStamped
 
     from lie_regulator_ros.nodes import cdr
-    from lie_regulator_ros.nodes.plant_node import PlantNode
 
     plant = PlantNode(context=ros_context,
                       cli_args=['--ros-args', '--params-file', str(BACKSTEPPING)],
@@ -155,3 +159,62 @@ def test_realtime_plant_applies_zero_after_the_command_timeout(ros_context, time
         assert plant.applied_command(_now(plant) + 1_000_000).tolist() == [0.0, 0.5, 0.0]
     finally:
         plant.destroy_node()
+
+
+def test_realtime_plant_imu_runs_at_imu_rate_multiple(ros_context, executor):
+    """imu_rate_multiple K: K Imu samples (estimate and raw) per control period in real time."""
+    vehicle = BACKSTEPPING.parent / 'paper_so3_vehicle.yaml'
+    plant = PlantNode(context=ros_context,
+                      cli_args=['--ros-args', '--params-file', str(vehicle)],
+                      parameter_overrides=[Parameter('timing', value='realtime'),
+                                           Parameter('imu_rate_multiple', value=4)])
+    plant._timer.cancel()
+
+    class OnTime:
+        """A ticker whose every tick is the next period (no missed period on a slow VM)."""
+
+        missed = 0
+
+        def due(self, now_ns, current):
+            return current + 1
+
+    plant.ticker = OnTime()
+    probe = rclpy.create_node('probe', context=ros_context)
+    seen = {'imu': [], 'raw': [], 'dir': []}
+    qos = qos_profile_sensor_data
+    probe.create_subscription(Imu, 'imu', seen['imu'].append, qos)
+    probe.create_subscription(Imu, 'imu/data_raw', seen['raw'].append, qos)
+    probe.create_subscription(Vector3Stamped, 'measurements/direction_0', seen['dir'].append,
+                              qos)
+    executor.add_node(plant)
+    executor.add_node(probe)
+    try:
+        deadline = time.monotonic() + 10.0
+        while plant._pub_imu.get_subscription_count() < 1 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        plant._latest_dirs = {0: [1.0, 0.0, 0.0], 1: [0.0, 1.0, 0.0]}
+        ticks = 12
+        for j in range(ticks):
+            plant._on_timer()
+            # best-effort sensor QoS: take each tick's messages before the next
+            end = time.monotonic() + 5.0
+            while (len(seen['imu']) <= j or len(seen['raw']) <= j) \
+                    and time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+        for _ in range(5):
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.remove_node(plant)
+        executor.remove_node(probe)
+        plant.destroy_node()
+        probe.destroy_node()
+    assert len(seen['imu']) == len(seen['raw']) == ticks
+    assert len(seen['dir']) == ticks // 4        # the directions at the control rate
+    assert all(m.orientation_covariance[0] != -1.0 for m in seen['imu'])   # the estimate
+    assert all(m.orientation_covariance[0] == -1.0 for m in seen['raw'])   # the raw gyro
+    # the raw gyro carries the 0.02 rad/s bias, the estimate only the 1e-3 residual
+    raw = np.array([[m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z]
+                    for m in seen['raw']])
+    est = np.array([[m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z]
+                    for m in seen['imu']])
+    assert np.all(np.abs(raw - est - 0.019) < 0.002)
