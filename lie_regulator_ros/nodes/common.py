@@ -56,7 +56,7 @@ DEFAULT_EXECUTOR = 'events'
 RUNTIME_PARAMETERS = frozenset({'k_p', 'k_i', 'k_d', 'diagnostics_period', 'torque_limit',
                                 'rate_limit', 'anti_windup', 'input_timeout',
                                 'normalize_tolerance', 'max_rate', 'lockstep_deadline',
-                                'k_gamma', 'disturbance_limit'})
+                                'k_gamma', 'disturbance_limit', 'estimator_gain'})
 WORLD_FRAME = 'world'
 BODY_FRAME = 'base_link'
 _DBL_MAX = sys.float_info.max

@@ -319,8 +319,17 @@ class RegulatorNode(LoopNode):
         self._on_message(i, msg, msg.vector)
 
     def on_imu(self, msg: Imu) -> None:
-        """Take an Imu sample as a message object: its angular velocity (never raises)."""
+        """
+        Take an Imu sample as a message object (never raises).
+
+        Its angular velocity, and with attitude_source estimator (attitude_topic_type imu)
+        its orientation (when orientation_covariance[0] != -1), as :meth:`on_raw` does.
+        """
         self._on_message(_IMU, msg, msg.angular_velocity)
+        if self.estimator and self.attitude_topic_type == 'imu':
+            o = msg.orientation
+            self.on_attitude(stamp_to_ns(msg.header.stamp), msg.header.frame_id,
+                             [o.x, o.y, o.z, o.w], msg.orientation_covariance[0] != -1.0)
 
     def on_vector(self, key: str, msg: Vector3Stamped) -> None:
         """Take the reference velocity or acceleration (feedforward; never raises)."""
@@ -724,6 +733,9 @@ class RegulatorNode(LoopNode):
         if self.last_command is not None:
             values.append(KeyValue(key='command',
                                    value=str([round(float(c), 9) for c in self.last_command])))
+        if self.regulator.config.disturbance_estimate:
+            values.append(KeyValue(key='disturbance_estimate', value=str(
+                [round(float(c), 9) for c in self.state.disturbance])))
         return DiagnosticStatus(level=level, name=f'{name}: actuators',
                                 hardware_id='lie_regulator_ros', message=message,
                                 values=values)

@@ -22,8 +22,7 @@ def _strings(tree):
             if isinstance(node, ast.Constant) and isinstance(node.value, str)}
 
 
-def test_launch_file_names_existing_executables_and_params_files():
-    tree = ast.parse(LAUNCH.read_text(), str(LAUNCH))
+def _constants(tree):
     names = {}
     for node in tree.body:
         if isinstance(node, ast.Assign) and len(node.targets) == 1 \
@@ -32,6 +31,12 @@ def test_launch_file_names_existing_executables_and_params_files():
                 names[node.targets[0].id] = ast.literal_eval(node.value)
             except ValueError:
                 pass
+    return names
+
+
+def test_launch_file_names_existing_executables_and_params_files():
+    tree = ast.parse(LAUNCH.read_text(), str(LAUNCH))
+    names = _constants(tree)
     assert names['PACKAGE'] == 'lie_regulator_ros'
     scripts = console_scripts()
     executables = names['EXECUTABLES']
@@ -52,18 +57,6 @@ def test_launch_file_names_existing_executables_and_params_files():
 
 
 VEHICLE_LAUNCH = REPO / 'launch' / 'vehicle_estimator.launch.py'
-
-
-def _constants(tree):
-    names = {}
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and len(node.targets) == 1 \
-                and isinstance(node.targets[0], ast.Name):
-            try:
-                names[node.targets[0].id] = ast.literal_eval(node.value)
-            except ValueError:
-                pass
-    return names
 
 
 def test_vehicle_estimator_launch_file():

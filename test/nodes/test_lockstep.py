@@ -70,11 +70,11 @@ def test_lockstep_equals_sampled_simulator(ros_domain_id, path):
 @pytest.mark.parametrize('name', ['paper_so3_vehicle.yaml', 'paper_so3_vehicle_gyro_only.yaml'])
 def test_vehicle_lockstep_equals_sampled_simulator(ros_domain_id, name):
     """
-    The vehicle file over ROS (estimator attitude in Imu.orientation, biased gyro on
-    imu/data_raw, disturbance torque, d_hat) equals the sampled simulator.
+    The vehicle files over ROS equal the sampled simulator.
 
-    The same seeded sensor errors and the same quaternion conversions on both sides: the
-    commands (which see the estimated attitude and rate) agree to round-off.
+    Estimator attitude in Imu.orientation (or the biased gyro), imu/data_raw, disturbance
+    torque, d_hat: the same seeded sensor errors and the same quaternion conversions on
+    both sides, so the commands (which see the estimated attitude and rate) agree.
     """
     duration = 3.0
     path = VEHICLE.parent / name
