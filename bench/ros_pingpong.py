@@ -9,9 +9,9 @@ computation; the messages are built once and only their stamps change):
 
 1. plant: ``/clock`` t_k;
 2. exosystem, on ``/clock``: ``reference/direction_<i>``, ``reference/velocity``,
-   ``reference/acceleration``, ``reference/attitude``;
+   ``reference/acceleration``, ``reference/attitude``, ``reference/pose``;
 3. plant, when all ``reference/direction_<i>`` of t_k are in: ``measurements/direction_<i>``,
-   ``imu``, ``ground_truth/attitude``;
+   ``imu``, ``ground_truth/attitude``, ``ground_truth/pose``;
 4. regulator, when all ``measurements/direction_<i>`` and ``imu`` of t_k are in:
    ``command/torque``, ``regulator/internal_model``, ``regulator/metrics``, and every
    ``diag_every`` steps (``diagnostics_period / control_period``) ``/diagnostics``;
@@ -48,6 +48,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_msgs.msg import KeyValue
+from geometry_msgs.msg import PoseStamped
 from geometry_msgs.msg import QuaternionStamped
 from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
@@ -125,6 +126,13 @@ def _quaternion_msg(frame: str) -> QuaternionStamped:
     return msg
 
 
+def _pose_msg(frame: str) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
 def _diagnostics(node_name: str) -> DiagnosticArray:
     """Return a /diagnostics message of the regulator's shape (4 statuses)."""
     arr = DiagnosticArray()
@@ -186,9 +194,10 @@ class PingExosystem(Node):
                       for i in range(shape.nu)]
         self._pubs += [self.create_publisher(Vector3Stamped, 'reference/velocity', qos),
                        self.create_publisher(Vector3Stamped, 'reference/acceleration', qos),
-                       self.create_publisher(QuaternionStamped, 'reference/attitude', qos)]
+                       self.create_publisher(QuaternionStamped, 'reference/attitude', qos),
+                       self.create_publisher(PoseStamped, 'reference/pose', qos)]
         self._msgs = [wire.out(_vector_msg('world')) for _ in range(shape.nu + 2)]
-        self._msgs.append(wire.out(_quaternion_msg('world')))
+        self._msgs += [wire.out(_quaternion_msg('world')), wire.out(_pose_msg('world'))]
         self.create_subscription(Clock, '/clock', self._on_clock, qos, raw=serialized)
 
     def _on_clock(self, msg: Any) -> None:
@@ -223,13 +232,15 @@ class PingPlant(Node):
         self._pubs = [self.create_publisher(Vector3Stamped, f'measurements/direction_{i}', qos)
                       for i in range(shape.nu)]
         self._pubs += [self.create_publisher(Imu, 'imu', qos),
-                       self.create_publisher(QuaternionStamped, 'ground_truth/attitude', qos)]
+                       self.create_publisher(QuaternionStamped, 'ground_truth/attitude', qos),
+                       self.create_publisher(PoseStamped, 'ground_truth/pose', qos)]
         imu = Imu()
         imu.header.frame_id = 'base_link'
         imu.orientation_covariance[0] = -1.0
         imu.linear_acceleration_covariance[0] = -1.0
         self._msgs = [wire.out(_vector_msg('base_link')) for _ in range(shape.nu)]
-        self._msgs += [wire.out(imu), wire.out(_quaternion_msg('world'))]
+        self._msgs += [wire.out(imu), wire.out(_quaternion_msg('world')),
+                       wire.out(_pose_msg('world'))]
         self._clock = wire.out(Clock())
         for i in range(shape.nu):
             self.create_subscription(Vector3Stamped, f'reference/direction_{i}',
@@ -357,6 +368,8 @@ class RealtimePingSource(Node):
             self._pubs.append(self.create_publisher(QuaternionStamped, 'reference/attitude',
                                                     qos))
             self._msgs.append(wire.out(_quaternion_msg('world')))
+            self._pubs.append(self.create_publisher(PoseStamped, 'reference/pose', qos))
+            self._msgs.append(wire.out(_pose_msg('world')))
         else:
             self._pubs = [self.create_publisher(Vector3Stamped, f'measurements/direction_{i}',
                                                 qos) for i in range(shape.nu)]
@@ -368,6 +381,8 @@ class RealtimePingSource(Node):
             self._pubs.append(self.create_publisher(QuaternionStamped, 'ground_truth/attitude',
                                                     qos))
             self._msgs.append(wire.out(_quaternion_msg('world')))
+            self._pubs.append(self.create_publisher(PoseStamped, 'ground_truth/pose', qos))
+            self._msgs.append(wire.out(_pose_msg('world')))
             for i in range(shape.nu):
                 self.create_subscription(Vector3Stamped, f'reference/direction_{i}',
                                          lambda msg: None, qos, raw=serialized)
@@ -604,7 +619,8 @@ def main(argv: Optional[list] = None) -> int:
                 if publishers_matched([node]) and subscriptions_matched([node]) and all(
                         pub.get_subscription_count() > 0 for pub in node.publishers
                         if pub.topic_name not in IGNORED_TOPICS
-                        and pub.topic_name != '/ground_truth/attitude'):
+                        and pub.topic_name not in ('/ground_truth/attitude',
+                                                   '/ground_truth/pose')):
                     matched_since = matched_since or time.monotonic()
                     if time.monotonic() - matched_since >= args.start_delay:
                         break

@@ -216,7 +216,7 @@ class RegulatorNode(LoopNode):
                                                                                   read),
                                      qos, raw=True)
             for key, (msg_type, topic, read) in topics.items()]
-        self._sub_of = dict(zip(self._keys, self._subs))
+        self._sub_of = dict(zip(topics, self._subs))
         topic, self._command_type = COMMAND_TOPICS[mode]
         self._pub_cmd = self.create_publisher(self._command_type, topic,
                                               command_qos(self.timing))
@@ -325,11 +325,26 @@ class RegulatorNode(LoopNode):
         Its angular velocity, and with attitude_source estimator (attitude_topic_type imu)
         its orientation (when orientation_covariance[0] != -1), as :meth:`on_raw` does.
         """
-        self._on_message(_IMU, msg, msg.angular_velocity)
-        if self.estimator and self.attitude_topic_type == 'imu':
-            o = msg.orientation
-            self.on_attitude(stamp_to_ns(msg.header.stamp), msg.header.frame_id,
-                             [o.x, o.y, o.z, o.w], msg.orientation_covariance[0] != -1.0)
+        if not (self.estimator and self.attitude_topic_type == 'imu'):
+            self._on_message(_IMU, msg, msg.angular_velocity)
+            return
+        o, w = msg.orientation, msg.angular_velocity
+        self._take_imu(stamp_to_ns(msg.header.stamp), msg.header.frame_id, [w.x, w.y, w.z],
+                       [o.x, o.y, o.z, o.w], msg.orientation_covariance[0] != -1.0)
+
+    def _take_imu(self, stamp_ns: int, frame_id: str, rate: Sequence[float],
+                  q: Sequence[float], present: bool) -> None:
+        """
+        Take an Imu carrying the rate and the estimator's attitude (REP 145: present).
+
+        Real time: the attitude first, so that the step the rate's arrival triggers uses
+        this Imu's attitude; lockstep: the rate first (a resynchronisation happens on it).
+        """
+        if self.timing != LOCKSTEP:
+            self.on_attitude(stamp_ns, frame_id, q, present)
+        self.on_sample(_IMU, stamp_ns, frame_id, rate)
+        if self.timing == LOCKSTEP:
+            self.on_attitude(stamp_ns, frame_id, q, present)
 
     def on_vector(self, key: str, msg: Vector3Stamped) -> None:
         """Take the reference velocity or acceleration (feedforward; never raises)."""
@@ -352,15 +367,8 @@ class RegulatorNode(LoopNode):
             return
         if read is cdr.READ_IMU_ESTIMATE:
             # one Imu: the rate, and the estimator's attitude (REP 145: covariance[0] = -1
-            # means there is none).  Real time: the attitude first, so that the step the
-            # rate's arrival triggers uses this Imu's attitude (lockstep: the rate first,
-            # a resynchronisation happens on it).
-            rate, q, present = value[5:8], value[0:4], value[4] != -1.0
-            if self.timing != LOCKSTEP:
-                self.on_attitude(stamp_ns, frame_id, q, present)
-            self.on_sample(_IMU, stamp_ns, frame_id, rate)
-            if self.timing == LOCKSTEP:
-                self.on_attitude(stamp_ns, frame_id, q, present)
+            # means there is none)
+            self._take_imu(stamp_ns, frame_id, value[5:8], value[0:4], value[4] != -1.0)
         elif read is cdr.READ_ODOMETRY:
             body = self.gate.specs[_IMU].frame
             if body and child and child[0] != body:

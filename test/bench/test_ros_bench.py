@@ -4,7 +4,7 @@ The ROS benchmark's floor sends what the lockstep loop sends (bench/ros_pingpong
 The real loop (exosystem, plant, regulator nodes of the paper backstepping scenario) and
 the ping-pong each run 250 lockstep steps in a fresh context on loopback (domain 97); every
 publisher is wrapped to count its publications.  Both must publish the same topics with
-the same types and QoS, the same number of times (13 per step plus /diagnostics every 100
+the same types and QoS, the same number of times (15 per step plus /diagnostics every 100
 steps), and hold the same subscriptions (types, QoS), so that the floor differs from the
 loop only by the computation.
 """
@@ -40,13 +40,14 @@ def test_pingpong_sends_the_loops_messages_per_step():
         assert floor_graph == loop_graph
         assert floor_counts == loop_counts
     per_step = {key: n for key, n in loop_counts.items() if n == STEPS + 1}
-    assert len(per_step) == 13, sorted(loop_counts.items())
+    assert len(per_step) == 15, sorted(loop_counts.items())
     assert loop_counts['regulator:/diagnostics'] == 3        # steps 0, 100, 200
     topics = {key.split(':', 1)[1] for key in per_step}
     assert topics == {
         '/clock', '/reference/direction_0', '/reference/direction_1', '/reference/velocity',
-        '/reference/acceleration', '/reference/attitude', '/measurements/direction_0',
-        '/measurements/direction_1', '/imu', '/ground_truth/attitude', '/command/torque',
+        '/reference/acceleration', '/reference/attitude', '/reference/pose',
+        '/measurements/direction_0', '/measurements/direction_1', '/imu',
+        '/ground_truth/attitude', '/ground_truth/pose', '/command/torque',
         '/regulator/internal_model', '/regulator/metrics'}
 
 

@@ -197,8 +197,10 @@ class Vehicle:
 
     def step(self, imu=True, attitude=None, directions=None, **imu_fields):
         """
-        Publish step k + 1 (directions, then the Imu unless imu is False, then `attitude`);
-        wait for its command and its diagnostics; return the command.
+        Publish the next step's inputs; wait for its command and diagnostics; return it.
+
+        The directions (of Q0 unless given), then the Imu (unless imu is False; imu_fields
+        as for :func:`_imu`), then `attitude` (an attitude or odom message).
         """
         k = self.k = self.k + 1
         t = self.t(k)
@@ -250,7 +252,7 @@ def vehicles(ros_context, executor):
 
 
 def _check_alive(rig):
-    """The node never failed internally, every command is finite, and it still answers."""
+    """Check: no internal failure, one finite command per step, and it still answers."""
     assert rig.reg.callback_errors == 0, rig.reg.last_error
     assert rig.published and np.all(np.isfinite(np.array(rig.published)))
     assert len(rig.published) == rig.k + 1          # one command per step, none repeated
@@ -258,7 +260,7 @@ def _check_alive(rig):
 
 
 def _check_recovery(rig, first, last):
-    """Valid estimates over steps first..last: ACTIVE, regulating, OK on /diagnostics."""
+    """Check steps first..last (valid estimates): ACTIVE, regulating, OK on /diagnostics."""
     reg = rig.reg
     for k in range(first, last + 1):
         assert _values(rig.diag(k)['loop'])['state'] == 'ACTIVE', k
@@ -454,8 +456,10 @@ def test_attitude_from_quaternion_stamped_and_odometry(vehicles, kind):
 # ------------------------------------------------------------ closed loop, set-up 2
 def test_closed_loop_through_the_direction_sensor(ros_context, executor):
     """
+    Set-up 2: the directions from the estimated attitude, lockstep, 20 s simulated.
+
     exosystem -> plant (imu with the estimate, no directions) -> direction_sensor_node
-    (y_i = R_hat^T d_i) -> regulator, lockstep, 20 s of simulated time.
+    (y_i = R_hat^T d_i) -> regulator.
     """
     duration = 20.0
     lockstep = [Parameter('timing', value='lockstep')]
