@@ -328,9 +328,21 @@ class PlantNode(LoopNode):
         self.finished_future.set_result(self.k)
 
     # ---------------------------------------------------------------------- measurement
-    def _imu_payloads(self, sec: int, nanosec: int, rate: list, bias: np.ndarray,
-                      eps: np.ndarray) -> list[bytes]:
-        """Return the Imu payloads of one sample: imu (and imu/data_raw with an estimator)."""
+    def _imu_payloads(self, sec: int, nanosec: int, rate: list,
+                      control_instant: bool) -> list[bytes]:
+        """
+        Return the Imu payloads of one IMU sample: imu (and imu/data_raw, estimator).
+
+        rate: the body rate with the white gyro noise; control_instant: lockstep's sample
+        of a control period (:meth:`.SensorErrors.periods`, the simulator's draws), else
+        the next IMU sample.  Without bias or estimator the rate goes out as it is.
+        """
+        if not (self.sensors.active or self.estimator):
+            return [self._imu_writer.encode(sec, nanosec, rate)]
+        if control_instant:
+            bias, eps = (v[0] for v in self.sensors.periods(1))
+        else:
+            bias, eps = self.sensors.next_sample()
         X = np.ascontiguousarray(self.state.X, dtype=float).reshape(9)
         r = np.array(rate, dtype=float)
         zero = np.zeros(3)
@@ -345,14 +357,11 @@ class PlantNode(LoopNode):
 
     def _measure_and_publish(self, stamp_ns: int, inertial: list) -> None:
         y, rate = self.plant.measure_lists(self.state, inertial, self.rng)
-        if self.timing == LOCKSTEP:
-            bias, eps = (v[0] for v in self.sensors.periods(1))
-        else:
-            bias, eps = self.sensors.next_sample()      # one IMU sample per tick
         sec, nanosec = cdr.split_stamp(stamp_ns)
         encode = self._meas_writer.encode
         payloads = [encode(sec, nanosec, v) for v in y] if self.publish_directions else []
-        imu = self._imu_payloads(sec, nanosec, rate, bias, eps)
+        # real time: one IMU sample per tick
+        imu = self._imu_payloads(sec, nanosec, rate, self.timing == LOCKSTEP)
         q = matrix_to_quaternion(self.state.X)
         payloads += [imu[0], self._truth_writer.encode(sec, nanosec, q),
                      self._pose_writer.encode(sec, nanosec, q)] + imu[1:]
@@ -401,7 +410,7 @@ class PlantNode(LoopNode):
             # an IMU sample between two control instants: the Imu only
             rate = self.plant.measure_rate(self.state, self.rng).tolist()
             for pub, payload in zip([self._pub_imu, self._pub_raw], self._imu_payloads(
-                    *cdr.split_stamp(now.nanoseconds), rate, *self.sensors.next_sample())):
+                    *cdr.split_stamp(now.nanoseconds), rate, False)):
                 pub.publish(payload)
             return
         if len(self._latest_dirs) == self.nu:
