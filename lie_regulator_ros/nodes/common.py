@@ -74,13 +74,19 @@ def descriptor(item: config.ParamSpec, read_only: bool) -> ParameterDescriptor:
 
     The type is given in the description and enforced by :func:`config.check_value`
     (dynamic typing, so that '2' is accepted for a double as the simulator does and empty
-    arrays can be given); the range is also set as FloatingPointRange/IntegerRange for
-    scalar numbers, and choices go into the description and additional_constraints.
+    arrays can be given); the range and choices go into the description and
+    additional_constraints.  A read-only parameter also gets its range as
+    FloatingPointRange/IntegerRange; a run-time one does not, so that rclpy's descriptor
+    check lets every change through to the set-parameters callback
+    (:func:`runtime_parameter_check`), whose refusal names '<section>.<name>' and the
+    allowed values, open bounds included.
     """
     kind = {'double_array': 'double[]'}.get(item.kind, item.kind)
     text = f'{item.description} [{kind}; {item.range_text()}; default {item.default!r}]'
     desc = ParameterDescriptor(name=item.name, description=text, read_only=read_only,
                                dynamic_typing=True, additional_constraints=item.range_text())
+    if not read_only:
+        return desc
     if item.kind == 'double' and (item.low > -math.inf or item.high < math.inf):
         desc.floating_point_range = [FloatingPointRange(
             from_value=max(item.low, -_DBL_MAX), to_value=min(item.high, _DBL_MAX), step=0.0)]
@@ -548,22 +554,3 @@ class LoopNode(Node):
     def setup(self) -> None:
         """Create publishers, subscriptions and timers (subclasses)."""
         raise NotImplementedError
-
-    def _apply_descriptors(self, parameter_list: list[Parameter],
-                           descriptors: dict[str, ParameterDescriptor],
-                           check_read_only: bool = True) -> SetParametersResult:
-        """
-        Check a run-time change against the table first, then rclpy's descriptors.
-
-        rclpy checks the descriptors (read-only, FloatingPointRange) before the
-        on-set-parameters callbacks and refuses with its own text; the table's check comes
-        first so that a refusal names '<section>.<name>' and the allowed values (open
-        bounds included), e.g. 'regulator.k_p: must be > 0 and <= 1e+06, got -2.0'.
-        Declarations (check_read_only False) go straight to rclpy.
-        """
-        if check_read_only and getattr(self, 'values', None) is not None:
-            try:
-                check_parameter_changes(self.SECTION, parameter_list)
-            except ValueError as err:
-                return SetParametersResult(successful=False, reason=str(err))
-        return super()._apply_descriptors(parameter_list, descriptors, check_read_only)

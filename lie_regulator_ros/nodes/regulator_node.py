@@ -123,8 +123,9 @@ _ACC = ACCELERATION_KEY
 #: Real time: watchdog ticks per input_timeout, and the longest watchdog period (s).
 WATCHDOG_RATE = 5
 WATCHDOG_MAX_S = 0.01
-#: Deadline checks per lockstep_deadline: a step is decided 1 to 1 + 1/DEADLINE_CHECKS
-#: deadlines after its first input when an input is missing.
+#: Deadline checks per lockstep_deadline: a step is decided 1 + 1/DEADLINE_CHECKS to
+#: 1 + 2/DEADLINE_CHECKS deadlines after its first input when an input is missing (the
+#: first check past the deadline arms it, the next decides).
 DEADLINE_CHECKS = 4
 
 
@@ -216,7 +217,6 @@ class RegulatorNode(LoopNode):
                                                                                   read),
                                      qos, raw=True)
             for key, (msg_type, topic, read) in topics.items()]
-        self._sub_of = dict(zip(topics, self._subs))
         topic, self._command_type = COMMAND_TOPICS[mode]
         self._pub_cmd = self.create_publisher(self._command_type, topic,
                                               command_qos(self.timing))
@@ -277,6 +277,7 @@ class RegulatorNode(LoopNode):
         self._estimate_used = False     # an estimator's attitude has been stepped on
         self._next_diag_ns: Optional[int] = None     # ROS time of the next diagnostics
         self._pending_since: Optional[float] = None    # monotonic time of its first input
+        self._deadline_armed: Optional[int] = None     # step whose deadline a check saw over
 
     def _set_watchdog(self, timeout: float) -> float:
         """Set the real-time watchdog period for `timeout` (and its tick counter); return it."""
@@ -471,38 +472,30 @@ class RegulatorNode(LoopNode):
         return True
 
     def _on_deadline_check(self) -> None:
-        """Periodic check: the pending step's deadline is over -> :meth:`on_deadline`."""
+        """
+        Periodic check: the pending step's deadline is over -> :meth:`on_deadline`.
+
+        The check that first finds the deadline over only arms it; the step is decided at
+        the next check, a quarter deadline later.  The executor may run this timer before
+        message events that arrived earlier (e.g. after the process was descheduled): they
+        are taken in between, so what was already queued is not lost.
+        """
         since = self._pending_since
-        if since is not None and \
-                time.monotonic() - since >= self.values['lockstep_deadline']:
-            self.on_deadline()
+        if since is None or time.monotonic() - since < self.values['lockstep_deadline']:
+            return
+        if self._deadline_armed != self._pending_step:
+            self._deadline_armed = self._pending_step
+            return
+        self.on_deadline()
 
     def on_deadline(self) -> None:
         """Lockstep deadline: decide the pending step with the inputs at hand."""
         try:
-            self._take_queued()
             if self._pending_step is not None:
                 self.deadline_steps += 1
                 self._decide()
         except Exception as err:  # noqa: B902 - a callback must never raise
             self._callback_error('deadline', err)
-
-    def _take_queued(self) -> None:
-        """
-        Take the messages already queued on the inputs still missing, before a deadline.
-
-        The executor may run the deadline timer before message events that arrived earlier
-        (e.g. after the process was descheduled); what is in the queue is not lost.
-        """
-        for key in self._keys:
-            sub = self._sub_of.get(key)
-            while self._pending_step is not None and key not in self._received \
-                    and sub is not None:
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                if taken is None:
-                    break
-                sub.callback(taken[0])
 
     def _decide(self) -> None:
         """Decide the pending lockstep step (complete set or deadline)."""

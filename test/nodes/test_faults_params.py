@@ -74,7 +74,8 @@ def test_bad_parameters_at_run_time(ros_context):
             assert node.regulator is before          # nothing changed
         frozen = node.set_parameters([Parameter('body_frame', value='imu_link')])[0]
         assert not frozen.successful
-        assert frozen.reason == 'regulator.body_frame: read-only at run time'
+        # rclpy's descriptor check (read_only): it names the parameter
+        assert frozen.reason == 'Trying to set a read-only parameter: body_frame.'
     finally:
         node.destroy_node()
 

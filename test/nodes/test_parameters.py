@@ -84,9 +84,11 @@ def test_every_table_parameter_is_declared_with_a_descriptor(ros_context):
             assert item.description in desc.description, item.name
             assert item.range_text() in desc.description
         k_p = node.describe_parameter('k_p')
-        assert not k_p.read_only
-        assert k_p.floating_point_range[0].from_value == 0.0
-        assert k_p.floating_point_range[0].to_value == 1e6
+        # run time: the range in the constraints text only (the callback checks it)
+        assert not k_p.read_only and not k_p.floating_point_range
+        assert k_p.additional_constraints == '> 0 and <= 1e+06'
+        start = node.describe_parameter('start_time')      # read-only: a range too
+        assert start.read_only and start.floating_point_range[0].to_value == 1e9
         mode = node.describe_parameter('mode')
         assert mode.read_only and 'backstepping, kinematic, general' in mode.description
         assert list(node.get_parameter('inertia').value) == [2.0, 1.5, 1.0]
