@@ -68,21 +68,20 @@ from .. import config
 from ..control.assumptions import check_assumption1
 from ..control.assumptions import check_assumption3
 from ..control.input_checks import DIRECTION
-from ..control.input_checks import HOLD_REASONS
 from ..control.input_checks import InputGate
 from ..control.input_checks import InputSpec
 from ..control.input_checks import QUATERNION
 from ..control.input_checks import RATE
-from ..control.input_checks import REASONS
-from ..control.input_checks import Selection
 from ..control.input_checks import VECTOR
 from ..control.regulator import ACCELERATION_KEY
 from ..control.regulator import ATTITUDE_KEY
-from ..control.regulator import estimator_attitude
 from ..control.regulator import RATE_KEY
-from ..control.regulator import safe_step
 from ..control.regulator import SampledRegulator
 from ..control.regulator import VELOCITY_KEY
+from ..control.regulator import RegulatorState
+from ..control.regulator_loop import RegulatorLoop
+from ..control.supervision import LoopSupervisor
+from ..control.supervision import statuses
 from . import cdr
 from .common import command_qos
 from .common import direction_topic
@@ -102,12 +101,6 @@ METRICS_LABEL = 'cost,rate_error_norm,command_norm'
 #: Regulator mode -> (command topic, message type).
 COMMAND_TOPICS = {'backstepping': ('command/torque', WrenchStamped),
                   'kinematic': ('command/body_rate', TwistStamped)}
-#: States of the regulator (docs/safety.md).
-WAITING = 'WAITING'
-ACTIVE = 'ACTIVE'
-SAFE_HOLD = 'SAFE_HOLD'
-#: Lockstep: Imu messages of one unexpected step that make the regulator resynchronise.
-RESYNC_VOTES = 2
 #: Seconds between two logs of the same kind (rclpy throttle_duration_sec).
 LOG_THROTTLE_S = 2.0
 _IMU = RATE_KEY
@@ -146,11 +139,6 @@ class RegulatorNode(LoopNode):
         limits = config.build_input_limits(values)
         self.mode = mode
         self.feedforward = values['feedforward']
-        self.regulator = SampledRegulator(cfg)
-        # Compile (or load from the disk cache) the step kernels before the first period.
-        warm = self.regulator.warm_up(values['control_period'])
-        self.get_logger().info(f'regulator: step kernels ready in {warm:.3f} s '
-                               f'({self.regulator.backend})')
         self.nu = cfg.measurements.y_ring.shape[0]
         self.assumption1 = check_assumption1(cfg.group, cfg.measurements)
         self.assumption3 = check_assumption3(cfg.measurements, cfg.gains.k_p)
@@ -173,32 +161,23 @@ class RegulatorNode(LoopNode):
         if self.feedforward:
             specs[_VEL] = InputSpec(VECTOR, 'reference velocity', frame=WORLD_FRAME)
             specs[_ACC] = InputSpec(VECTOR, 'reference acceleration', frame=WORLD_FRAME)
-        self.gate = InputGate(specs, limits)
-        self._keys = list(specs)
-        self.reset_state()
-        # Counters (totals since start; docs/safety.md).
-        self.steps_done = 0
-        self.holds = 0
-        self.hold_counts = {reason: 0 for reason in HOLD_REASONS}
-        self.stale = 0
-        self.saturated = 0
-        self.fallback_steps = 0
-        self.deadline_steps = 0
-        self.resyncs = 0
-        self.republished = 0
-        self.callback_errors = 0
-        self.skipped_ticks = 0
-        self.received = 0
-        self.last_error = ''
-        self.last_info = None
-        self.last_command: Optional[np.ndarray] = None
+        # The logic without ROS (control.regulator_loop): gate, sequencing, safe step,
+        # supervision; this node translates messages and publishes what it hands out.
+        self.loop = RegulatorLoop(
+            SampledRegulator(cfg), InputGate(specs, limits), self.steps,
+            lockstep=self.timing == LOCKSTEP, directions=self.nu, feedforward=self.feedforward,
+            estimator=self.estimator, initial_attitude=config.vehicle_initial_pose(values),
+            outputs=self)
+        self.regulator = self.loop.regulator
+        # Compile (or load from the disk cache) the step kernels before the first period.
+        warm = self.regulator.warm_up(values['control_period'])
+        self.get_logger().info(f'regulator: step kernels ready in {warm:.3f} s '
+                               f'({self.regulator.backend})')
         self._cached_command = None
+        self._next_diag_ns: Optional[int] = None     # ROS time of the next diagnostics
         self._diag_period_ns = int(values['diagnostics_period'] * 1e9)
         self._last_diag_wall = time.monotonic()
         self._last_step_wall = time.monotonic()
-        self._diag_snapshot = self._counters()
-        self._resync_step: Optional[int] = None
-        self._resync_votes = 0
 
         qos = sensor_qos(self.timing)
         topics = {i: (Vector3Stamped, direction_topic('measurements', i), cdr.READ_VECTOR3)
@@ -261,23 +240,7 @@ class RegulatorNode(LoopNode):
 
     def reset_state(self) -> None:
         """Start afresh: internal model delta = 0, attitude estimate X(0), no input kept."""
-        self.state = self.regulator.initial_state(
-            attitude=config.vehicle_initial_pose(self.values))
-        self.gate.reset()
-        self.k = -1                       # last step decided
-        self._pending_step: Optional[int] = None
-        self._received: set = set()
-        self._decided_keys: set = set()
-        self._last_ref_ns: Optional[int] = None
-        self._last_imu_ns: Optional[int] = None
-        self.run_state = WAITING
-        self.hold_reason = ''
-        self.hold_detail = ''
-        self._any_input = False
-        self._estimate_used = False     # an estimator's attitude has been stepped on
-        self._next_diag_ns: Optional[int] = None     # ROS time of the next diagnostics
-        self._pending_since: Optional[float] = None    # monotonic time of its first input
-        self._deadline_armed: Optional[int] = None     # step whose deadline a check saw over
+        self.loop.reset()
 
     def _set_watchdog(self, timeout: float) -> float:
         """Set the real-time watchdog period for `timeout` (and its tick counter); return it."""
@@ -290,7 +253,30 @@ class RegulatorNode(LoopNode):
     @property
     def rejected(self) -> int:
         """Return the number of rejected inputs plus callback errors."""
-        return self.gate.rejected + self.callback_errors
+        return self.gate.rejected + self.supervisor.callback_errors
+
+    @property
+    def skipped_ticks(self) -> int:
+        """Return the real-time watchdog ticks that found no new Imu sample and no step."""
+        return self.loop.trigger.skipped_ticks
+
+    gate = property(lambda self: self.loop.gate, doc='The input gate (control.input_checks).')
+    supervisor = property(lambda self: self.loop.supervisor,
+                          doc='The safe-hold state machine and counters (control.supervision).')
+    sequencer = property(lambda self: self.loop.sequencer,
+                         doc='The lockstep sequencer (control.sequencing).')
+    trigger = property(lambda self: self.loop.trigger,
+                       doc='The real-time trigger (control.sequencing).')
+
+    @property
+    def state(self) -> RegulatorState:
+        """Return the regulator's state after the last step."""
+        return self.loop.state
+
+    @property
+    def k(self) -> int:
+        """Return the last step decided (-1: none yet)."""
+        return self.loop.k
 
     # ---------------------------------------------------------------------- parameters
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
@@ -299,7 +285,7 @@ class RegulatorNode(LoopNode):
         cfg = config.build_regulator(values)
         limits = config.build_input_limits(values)
         self.values = values
-        self.regulator = SampledRegulator(cfg)
+        self.regulator = self.loop.regulator = SampledRegulator(cfg)
         self.gate.limits = limits
         self.assumption3 = check_assumption3(cfg.measurements, cfg.gains.k_p)
         self._diag_period_ns = int(values['diagnostics_period'] * 1e9)
@@ -360,7 +346,7 @@ class RegulatorNode(LoopNode):
         try:
             stamp_ns, frame_id, value, *child = read(data)
         except cdr.CdrError as err:
-            self.received += 1
+            self.supervisor.received += 1
             self.gate.reject(key, 'malformed', str(err))
             if key == _IMU and self.estimator and self.attitude_topic_type == 'imu':
                 self.gate.reject(_ATT, 'malformed', str(err))
@@ -398,113 +384,24 @@ class RegulatorNode(LoopNode):
         counted as such).
         """
         try:
-            self.received += 1
-            self._any_input = True
-            if self.timing != LOCKSTEP:
-                now_ns = self.get_clock().now().nanoseconds
-                verdict = (self.gate.reject(key, *reject) if reject is not None else
-                           self.gate.offer(key, value, stamp_ns, frame_id, now_ns=now_ns))
-                if verdict.ok:
-                    self._realtime_step(now_ns, on_arrival=True)
-                elif verdict.reason != 'duplicate':
-                    self._log_rejection()
-                return
-            self._lockstep_input(key, value, stamp_ns, frame_id, reject)
+            now_ns = None if self.timing == LOCKSTEP else self.get_clock().now().nanoseconds
+            self.loop.sample(key, stamp_ns, frame_id, value, now_ns, reject)
         except Exception as err:  # noqa: B902 - a callback must never raise
             self._callback_error(f'input {key}', err)
 
-    def _lockstep_input(self, key: Any, value: Sequence[float], stamp_ns: int,
-                        frame_id: str, reject: Optional[tuple[str, str]] = None) -> None:
-        """Sequence one lockstep input (docs/safety.md, 'Lockstep')."""
-        j = self.steps.step_of_ns(stamp_ns)
-        if j is None:
-            self.gate.reject(key, 'off_grid', f'stamp {stamp_ns / 1e9:.9f} s is not on the '
-                             'step grid start_time + k control_period')
-            self._log_rejection()
-            return
-        if self.k >= 0 and j == self.k:
-            if key not in self._decided_keys:
-                self.gate.reject(key, 'late', f'step {j} was decided without it '
-                                 '(lockstep_deadline)')
-                self._log_rejection()
-            if key == _IMU and self._cached_command is not None:
-                # A repeated set (the plant's watchdog): re-publish the cached command.
-                self.republished += 1
-                self._pub_cmd.publish(self._cached_command)
-            return
-        if self._pending_step is not None:
-            expected = self._pending_step
-        else:
-            expected = self.k + 1 if self.k >= 0 else j
-        if j != expected:
-            reason = 'future' if j > expected else 'out_of_order'
-            self.gate.reject(key, reason, f'step {j} while step {expected} is expected')
-            self._log_rejection()
-            if key == _IMU and self._vote_resync(j):
-                self._lockstep_input(key, value, stamp_ns, frame_id)
-            return
-        if self._pending_step is None:
-            self._pending_step = j
-            self._pending_since = time.monotonic()
-        self._received.add(key)
-        verdict = (self.gate.reject(key, *reject) if reject is not None else
-                   self.gate.offer(key, value, stamp_ns, frame_id))
-        if not verdict.ok and verdict.reason != 'duplicate':
-            self._log_rejection()
-        if len(self._received) == len(self._keys):
-            self._decide()
-
-    def _vote_resync(self, j: int) -> bool:
-        """Count an Imu of unexpected step j; resynchronise to j when the plant insists."""
-        if self._resync_step != j:
-            self._resync_step, self._resync_votes = j, 0
-        self._resync_votes += 1
-        if self._resync_votes < RESYNC_VOTES:
-            return False
-        self.resyncs += 1
-        self.get_logger().warning(
-            f'regulator: the plant keeps sending step {j} while step '
-            f'{self._pending_step if self._pending_step is not None else self.k + 1} is '
-            f'expected: resynchronising with a fresh internal model ({self.resyncs} so far)')
-        self.reset_state()
-        self.k = j - 1
-        self._resync_step, self._resync_votes = None, 0
-        return True
-
     def _on_deadline_check(self) -> None:
-        """
-        Periodic check: the pending step's deadline is over -> :meth:`on_deadline`.
-
-        The check that first finds the deadline over only arms it; the step is decided at
-        the next check, a quarter deadline later.  The executor may run this timer before
-        message events that arrived earlier (e.g. after the process was descheduled): they
-        are taken in between, so what was already queued is not lost.
-        """
-        since = self._pending_since
-        if since is None or time.monotonic() - since < self.values['lockstep_deadline']:
-            return
-        if self._deadline_armed != self._pending_step:
-            self._deadline_armed = self._pending_step
-            return
-        self.on_deadline()
+        """Periodic check: the pending step's deadline is over -> decide it."""
+        try:
+            self.loop.deadline_check(self.values['lockstep_deadline'])
+        except Exception as err:  # noqa: B902 - a callback must never raise
+            self._callback_error('deadline', err)
 
     def on_deadline(self) -> None:
         """Lockstep deadline: decide the pending step with the inputs at hand."""
         try:
-            if self._pending_step is not None:
-                self.deadline_steps += 1
-                self._decide()
+            self.loop.deadline()
         except Exception as err:  # noqa: B902 - a callback must never raise
             self._callback_error('deadline', err)
-
-    def _decide(self) -> None:
-        """Decide the pending lockstep step (complete set or deadline)."""
-        self._pending_since = None
-        k = self._pending_step
-        self._decided_keys, self._received = self._received, set()
-        self._pending_step = None
-        now_ns = self.steps.ns(k)
-        self._run_step(k, self.gate.select(now_ns), self.steps.dt, now_ns)
 
     def on_timer(self) -> None:
         """Real-time tick: cover a sample set that did not complete, or hold (never raises)."""
@@ -516,105 +413,14 @@ class RegulatorNode(LoopNode):
             self._callback_error('timer', err)
 
     def _realtime_step(self, now_ns: int, on_arrival: bool) -> None:
-        """
-        Step in real time on the freshest valid inputs when a new Imu sample is in.
+        """Step in real time when control.sequencing.RealtimeTrigger says a step is due."""
+        self.loop.realtime_step(now_ns, on_arrival)
 
-        On arrival (an input was accepted): step as soon as every direction carries the
-        stamp of the newest Imu sample, the plant's complete set; no wait for a timer tick.
-        On the timer: step on what is there if the set has not completed within half a
-        period (a direction sample lost or rejected: the earlier one stands in), skip the
-        tick if no Imu is new, and hold when an input is stale.
-        """
-        if not self._any_input:
-            return                          # WAITING: nothing received yet
-        gate = self.gate
-        imu = gate.latest(_IMU)
-        new_imu = imu is not None and imu[0] != self._last_imu_ns
-        if on_arrival:
-            if not new_imu or now_ns - imu[0] > gate.timeout_ns:
-                return                      # nothing new, or a late sample: the timer decides
-            for i in range(self.nu):
-                sample = gate.latest(i)
-                if sample is None or sample[0] != imu[0]:
-                    return                  # the set is not complete yet
-            selection = gate.select(imu[0])
-            if not selection.ok:
-                return                      # an input is stale: the timer holds
-        else:
-            selection = gate.select(now_ns)
-            stepped, self._steps_at_tick = (self.steps_done != self._steps_at_tick,
-                                            self.steps_done)
-            if selection.ok and not new_imu:
-                if not stepped:
-                    self.skipped_ticks += 1     # a whole tick without a new Imu sample
-                return
-            if selection.ok and now_ns - imu[0] < self.steps.dt_ns // 2:
-                return                      # just arrived: its set may still complete
-        if selection.ok:
-            self._last_imu_ns = ref_ns = imu[0]
-        else:
-            ref_ns = now_ns
-        dt0 = self.steps.dt
-        if self._last_ref_ns is None:
-            dt = dt0
-        else:
-            # Bounded, and quantised to dt0/100 (the internal model caches expm per dt).
-            raw = min(max((ref_ns - self._last_ref_ns) / 1e9, 0.0),
-                      gate.limits.timeout + dt0)
-            dt = round(raw / dt0 * 100.0) * dt0 / 100.0
-        self._last_ref_ns = ref_ns
-        self._run_step(self.k + 1, selection, dt, ref_ns)
-
-    # --------------------------------------------------------------------------- step
-    def _run_step(self, k: int, selection: Selection, dt: float, now_ns: int) -> None:
-        """Run one step (or the safe hold) on the inputs of time now_ns; publish its outputs."""
-        delta = self.state.delta
-        state = self.state
-        attitude = None
-        if self.estimator and selection.ok:
-            q, rate = self.gate.latest(_ATT), self.gate.latest(_IMU)
-            attitude = estimator_attitude(q[1], q[0], rate[1], rate[0])
-            if not self._estimate_used and state.last_rate is not None:
-                # safe holds came before the first estimate: it still initialises the
-                # attitude (no previous rate: no complementary filter on X(0))
-                state = state.replace(last_rate=None)
-        command, state, info, reason = safe_step(self.regulator, state, selection,
-                                                 self.nu, dt, self.feedforward, attitude)
-        if attitude is not None and not reason:
-            self._estimate_used = True
-        self.state = state
-        self.k = k
-        self.steps_done += 1
-        self.last_info = info
+    # ------------------------------------------------------------------ loop outputs
+    def step(self, k: int, command: np.ndarray, info: Any, delta: np.ndarray,
+             now_ns: int) -> None:
+        """Publish step k's command, internal model and metrics (and the diagnostics)."""
         self._last_step_wall = time.monotonic()
-        if self.steps_done == 1:
-            self.get_logger().info(f'regulator: first step k = {k} (t = {now_ns} ns) with a '
-                                   'fresh internal model')
-        if reason:
-            self.holds += 1
-            self.hold_counts[reason] = self.hold_counts.get(reason, 0) + 1
-            if reason in ('stale', 'no_data'):
-                self.stale += 1
-            detail = selection.detail if reason in ('stale', 'no_data') else {
-                'law_nonfinite': 'the law gave NaN or Inf', 'step_error': 'the law raised'
-            }.get(reason, reason)
-            if self.run_state != SAFE_HOLD or self.hold_reason != reason:
-                self.get_logger().warning(
-                    f'regulator: SAFE_HOLD at step {k} ({reason}: {detail}); publishing the '
-                    'zero command', throttle_duration_sec=LOG_THROTTLE_S)
-            self.run_state, self.hold_reason, self.hold_detail = SAFE_HOLD, reason, detail
-        else:
-            if self.run_state == SAFE_HOLD:
-                self.get_logger().info(f'regulator: ACTIVE again at step {k} after a safe '
-                                       f'hold ({self.hold_reason})',
-                                       throttle_duration_sec=LOG_THROTTLE_S)
-            self.run_state, self.hold_reason, self.hold_detail = ACTIVE, '', ''
-            if selection.fallback:
-                self.fallback_steps += 1
-        if info.saturated:
-            self.saturated += 1
-        # safe_step's command is finite and within command_limit (its contract, tested).
-        self.last_command = command
         c = command.tolist()
         sec, nanosec = cdr.split_stamp(now_ns)
         payload = self._cached_command = self._cmd_writer.encode(sec, nanosec, c)
@@ -632,6 +438,24 @@ class RegulatorNode(LoopNode):
             self._next_diag_ns = now_ns + self._diag_period_ns
             self.publish_diagnostics(ns_to_stamp(now_ns))
 
+    def republish(self) -> None:
+        """Send the cached command again (the plant repeated its step)."""
+        self._pub_cmd.publish(self._cached_command)
+
+    def rejected_input(self) -> None:
+        """Log the gate's last rejection (throttled)."""
+        self._log_rejection()
+
+    def log(self, severity: str, text: str) -> None:
+        """Log a line of the loop (throttled; one call site per severity, as rclpy needs)."""
+        logger = self.get_logger()
+        if severity == 'error':
+            logger.error(text, throttle_duration_sec=LOG_THROTTLE_S)
+        elif severity == 'warning':
+            logger.warning(text, throttle_duration_sec=LOG_THROTTLE_S)
+        else:
+            logger.info(text, throttle_duration_sec=LOG_THROTTLE_S)
+
     # ------------------------------------------------------------------------- errors
     def _log_rejection(self) -> None:
         self.get_logger().warning(
@@ -639,17 +463,9 @@ class RegulatorNode(LoopNode):
             f'({self.gate.rejected} rejected so far)', throttle_duration_sec=LOG_THROTTLE_S)
 
     def _callback_error(self, where: str, err: BaseException) -> None:
-        self.callback_errors += 1
-        self.last_error = f'{where}: {type(err).__name__}: {err}'
-        self.get_logger().error(f'regulator: {self.last_error} ({self.callback_errors} '
-                                'callback errors so far)', throttle_duration_sec=LOG_THROTTLE_S)
+        self.loop.error(where, err)
 
     # ---------------------------------------------------------------------- diagnostics
-    def _counters(self) -> dict[str, int]:
-        return {'steps': self.steps_done, 'rejected': self.gate.rejected,
-                'saturated': self.saturated, 'fallback': self.fallback_steps,
-                'holds': self.holds, 'errors': self.callback_errors}
-
     def _on_diag_timer(self) -> None:
         """Publish diagnostics by wall time when the loop is stalled (no step for a period)."""
         try:
@@ -664,126 +480,39 @@ class RegulatorNode(LoopNode):
 
     def publish_diagnostics(self, stamp: Optional[TimeMsg] = None) -> None:
         """Publish the assumptions, inputs, actuators and loop statuses on /diagnostics."""
-        name = self.get_fully_qualified_name()
         arr = DiagnosticArray()
         arr.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
-        now = self._counters()
-        last = self._diag_snapshot
-        since = {key: now[key] - last[key] for key in now}
-        self._diag_snapshot = now
         self._last_diag_wall = time.monotonic()
-        arr.status = [self._assumptions_status(name), self._inputs_status(name, since),
-                      self._actuator_status(name, since), self._loop_status(name, since)]
+        lockstep = self.timing == LOCKSTEP
+        if lockstep:
+            ages_at = self.steps.ns(self.k) if self.k >= 0 else None
+        else:
+            ages_at = self.get_clock().now().nanoseconds
+        cfg = self.regulator.config
+        parts = statuses(
+            self.get_fully_qualified_name(), self.supervisor, self.gate,
+            self.supervisor.period_counts(self.gate.rejected), assumption1=self.assumption1,
+            assumption3=self.assumption3, regulator=cfg, mode=self.mode,
+            feedforward=self.feedforward, timing=self.timing, ages_at=ages_at,
+            disturbance=self.state.disturbance if cfg.disturbance_estimate else None,
+            missed=None if lockstep else self.ticker.missed,
+            skipped_ticks=None if lockstep else self.trigger.skipped_ticks)
+        arr.status = [DiagnosticStatus(level=bytes([p.level]), name=p.name,
+                                       hardware_id='lie_regulator_ros', message=p.message,
+                                       values=[KeyValue(key=k, value=v) for k, v in p.values])
+                      for p in parts]
         self._pub_diag.publish(cdr.encode_diagnostic_array(arr))
 
-    def _assumptions_status(self, name: str) -> DiagnosticStatus:
-        ok = self.assumption3.ok
-        return DiagnosticStatus(
-            level=DiagnosticStatus.OK if ok else DiagnosticStatus.WARN,
-            name=f'{name}: assumptions', hardware_id='lie_regulator_ros',
-            message='Assumptions 1 and 3 hold' if ok else self.assumption3.message,
-            values=[KeyValue(key='assumption1', value=self.assumption1.message),
-                    KeyValue(key='assumption3', value=self.assumption3.message)])
 
-    def _inputs_status(self, name: str, since: dict[str, int]) -> DiagnosticStatus:
-        gate = self.gate
-        counts = {r: c for r, c in gate.counts.items() if c}
-        if self.run_state == SAFE_HOLD and self.hold_reason in ('stale', 'no_data'):
-            level, message = DiagnosticStatus.ERROR, f'{self.hold_reason}: {self.hold_detail}'
-        elif since['rejected'] or since['fallback']:
-            level = DiagnosticStatus.WARN
-            message = (f'{since["rejected"]} inputs rejected and {since["fallback"]} steps on '
-                       f'an earlier sample in the last period; last: {gate.last_rejection}')
-        elif self.run_state == WAITING:
-            level, message = DiagnosticStatus.WARN, 'waiting for the first input'
-        else:
-            level, message = DiagnosticStatus.OK, 'all inputs valid and fresh'
-        values = [KeyValue(key='rejected', value=str(gate.rejected))]
-        values += [KeyValue(key=f'rejected_{reason}', value=str(gate.counts.get(reason, 0)))
-                   for reason in REASONS]
-        values += [KeyValue(key='rejected_by_reason', value=str(counts)),
-                   KeyValue(key='duplicates', value=str(gate.duplicates)),
-                   KeyValue(key='fallback_steps', value=str(self.fallback_steps)),
-                   KeyValue(key='last_rejection', value=gate.last_rejection),
-                   KeyValue(key='input_timeout', value=f'{gate.limits.timeout:g}')]
-        if self.k >= 0 or self.timing != LOCKSTEP:
-            now_ns = (self.steps.ns(self.k) if self.timing == LOCKSTEP
-                      else self.get_clock().now().nanoseconds)
-            for key, spec in gate.specs.items():
-                sample = gate.latest(key)
-                age = 'none' if sample is None else f'{(now_ns - sample[0]) / 1e9:.6g}'
-                values.append(KeyValue(key=f'age_{spec.label.replace(" ", "_")}', value=age))
-        return DiagnosticStatus(level=level, name=f'{name}: inputs',
-                                hardware_id='lie_regulator_ros', message=message,
-                                values=values)
+def _supervised(name: str) -> property:
+    return property(lambda self: getattr(self.supervisor, name),
+                    doc=f'The run\'s {name} (:class:`~..control.supervision.LoopSupervisor`).')
 
-    def _actuator_status(self, name: str, since: dict[str, int]) -> DiagnosticStatus:
-        limit = self.regulator.config.command_limit
-        what = 'torque_limit' if self.mode == 'backstepping' else 'rate_limit'
-        if since['saturated']:
-            level = DiagnosticStatus.WARN
-            message = (f'command saturated in {since["saturated"]} of {since["steps"]} steps '
-                       f'of the last period ({what} {limit.tolist()})')
-        else:
-            level = DiagnosticStatus.OK
-            message = 'no saturation' if limit is not None else f'no limit ({what} empty)'
-        values = [KeyValue(key='saturated_steps', value=str(self.saturated)),
-                  KeyValue(key=what, value='none' if limit is None else str(limit.tolist())),
-                  KeyValue(key='anti_windup',
-                           value=str(self.regulator.config.anti_windup).lower())]
-        if self.last_command is not None:
-            values.append(KeyValue(key='command',
-                                   value=str([round(float(c), 9) for c in self.last_command])))
-        if self.regulator.config.disturbance_estimate:
-            values.append(KeyValue(key='disturbance_estimate', value=str(
-                [round(float(c), 9) for c in self.state.disturbance])))
-        return DiagnosticStatus(level=level, name=f'{name}: actuators',
-                                hardware_id='lie_regulator_ros', message=message,
-                                values=values)
 
-    def _loop_status(self, name: str, since: dict[str, int]) -> DiagnosticStatus:
-        info = self.last_info
-        if self.run_state == SAFE_HOLD:
-            level = DiagnosticStatus.ERROR
-            message = f'SAFE_HOLD ({self.hold_reason}: {self.hold_detail})'
-        elif self.run_state == WAITING:
-            level, message = DiagnosticStatus.WARN, 'WAITING for the first input'
-        elif since['errors'] or since['rejected'] or since['holds']:
-            level = DiagnosticStatus.WARN
-            message = (f'ACTIVE; last period: {since["holds"]} safe holds, '
-                       f'{since["rejected"]} inputs rejected, {since["errors"]} callback '
-                       f'errors' + (f'; last error: {self.last_error}' if self.last_error
-                                    else ''))
-        else:
-            level, message = DiagnosticStatus.OK, 'ACTIVE: regulating'
-        values = [KeyValue(key='state', value=self.run_state),
-                  KeyValue(key='hold_reason', value=self.hold_reason),
-                  KeyValue(key='mode', value=self.mode),
-                  KeyValue(key='feedforward', value=str(self.feedforward).lower()),
-                  KeyValue(key='timing', value=self.timing),
-                  KeyValue(key='steps', value=str(self.steps_done)),
-                  KeyValue(key='holds', value=str(self.holds)),
-                  KeyValue(key='holds_by_reason', value=str(
-                      {r: c for r, c in self.hold_counts.items() if c})),
-                  KeyValue(key='rejected', value=str(self.rejected)),
-                  KeyValue(key='stale', value=str(self.stale)),
-                  KeyValue(key='deadline_steps', value=str(self.deadline_steps)),
-                  KeyValue(key='resyncs', value=str(self.resyncs)),
-                  KeyValue(key='callback_errors', value=str(self.callback_errors))]
-        if info is not None:
-            values.append(KeyValue(key='cost', value=f'{info.cost:.6g}'))
-            if info.rate_error is not None:
-                values.append(KeyValue(key='rate_error_norm',
-                                       value=f'{float(np.linalg.norm(info.rate_error)):.6g}'))
-        if self.last_command is not None:
-            values.append(KeyValue(key='command_norm',
-                                   value=f'{float(np.linalg.norm(self.last_command)):.6g}'))
-        if self.timing != LOCKSTEP:
-            values.append(KeyValue(key='missed_periods', value=str(self.ticker.missed)))
-            values.append(KeyValue(key='skipped_ticks', value=str(self.skipped_ticks)))
-        return DiagnosticStatus(level=level, name=f'{name}: loop',
-                                hardware_id='lie_regulator_ros', message=message,
-                                values=values)
+# The state and counters of the run, read as node attributes (tests, tools, the demo).
+for _name in (*LoopSupervisor.COUNTERS, 'hold_counts', 'run_state', 'hold_reason',
+              'hold_detail', 'last_error', 'last_info', 'last_command'):
+    setattr(RegulatorNode, _name, _supervised(_name))
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:

@@ -68,7 +68,7 @@ def test_steps_when_the_imu_completes_the_set(regulator):
         assert regulator.steps_done == k
         regulator.on_imu(_imu(t))
         assert regulator.steps_done == k + 1 and regulator.run_state == 'ACTIVE'
-        assert regulator._last_imu_ns == t and regulator.fallback_steps == 0
+        assert regulator.trigger.last_imu_ns == t and regulator.fallback_steps == 0
     regulator.on_timer()            # steps since the last tick: nothing to do
     assert regulator.steps_done == 3 and regulator.skipped_ticks == 0
     regulator.on_timer()            # a whole tick without a new Imu sample

@@ -381,7 +381,7 @@ def test_realtime_step_uses_the_attitude_of_its_own_imu(ros_context):
     reg = RegulatorNode(context=ros_context, cli_args=ARGS, parameter_overrides=[
         Parameter('timing', value='realtime'), Parameter('estimator_gain', value=1.0)])
     reg._timer.cancel()             # the test calls the callbacks itself
-    imu_key = reg._keys[2]
+    imu_key = reg.sequencer.keys[2]
     h = 2_000_000
     t0 = reg.get_clock().now().nanoseconds
 
