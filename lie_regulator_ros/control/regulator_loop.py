@@ -13,11 +13,11 @@ from typing import Any, Hashable, Optional, Protocol
 
 import numpy as np
 
-from .input_checks import InputGate, Selection
-from .regulator import ATTITUDE_KEY, estimator_attitude, RATE_KEY, RegulatorState
-from .regulator import safe_step, SampledRegulator, StepInfo
+from .input_checks import DIRECTION, InputGate, InputSpec, QUATERNION, RATE, Selection, VECTOR
+from .regulator import ACCELERATION_KEY, ATTITUDE_KEY, estimator_attitude, RATE_KEY
+from .regulator import RegulatorState, safe_step, SampledRegulator, StepInfo, VELOCITY_KEY
 from .sequencing import describe, LockstepSequencer, RealtimeTrigger
-from .supervision import LoopSupervisor
+from .supervision import LoopSupervisor, statuses
 
 
 class Outputs(Protocol):
@@ -191,6 +191,73 @@ class RegulatorLoop:
         self.has_command = True
         self.outputs.step(k, command, info, delta, now_ns)
 
+    def statuses(self, name: str, assumption1: Any, assumption3: Any, mode: str,
+                 timing: str, ages_at: Optional[int], missed: Optional[int]) -> list:
+        """Return the /diagnostics statuses (:func:`.supervision.statuses`) of now."""
+        cfg = self.regulator.config
+        return statuses(name, self.supervisor, self.gate,
+                        self.supervisor.period_counts(self.gate.rejected),
+                        assumption1=assumption1, assumption3=assumption3, regulator=cfg,
+                        mode=mode, feedforward=self.feedforward, timing=timing,
+                        ages_at=ages_at, disturbance=self.state.disturbance
+                        if cfg.disturbance_estimate else None, missed=missed,
+                        skipped_ticks=None if missed is None else self.trigger.skipped_ticks)
+
     def error(self, where: str, err: BaseException) -> None:
         """Count and log a callback error (callbacks never raise)."""
         self.outputs.log('error', self.supervisor.record_error(where, err))
+
+
+def input_specs(values: dict, y_ref: np.ndarray, world_frame: str) -> dict:
+    """
+    Return the regulator's inputs {key: InputSpec} from its resolved parameters.
+
+    The directions 0 .. nu-1 (norm |y_i^r|), the Imu rate, with attitude_source estimator
+    the attitude (the Imu's frame is the body frame; a QuaternionStamped or Odometry is in
+    its world frame, not checked), with feedforward the reference velocity and
+    acceleration (world frame).
+    """
+    frame = values['body_frame']
+    norms = np.linalg.norm(y_ref, axis=1)
+    specs = {i: InputSpec(DIRECTION, f'direction {i}', float(n), frame)
+             for i, n in enumerate(norms)}
+    specs[RATE_KEY] = InputSpec(RATE, 'imu', 1.0, frame)
+    if values['attitude_source'] == 'estimator':
+        specs[ATTITUDE_KEY] = InputSpec(
+            QUATERNION, 'attitude', frame=frame if values['attitude_topic_type'] == 'imu'
+            else '')
+    if values['feedforward']:
+        specs[VELOCITY_KEY] = InputSpec(VECTOR, 'reference velocity', frame=world_frame)
+        specs[ACCELERATION_KEY] = InputSpec(VECTOR, 'reference acceleration',
+                                            frame=world_frame)
+    return specs
+
+
+def imu_samples(stamp_ns: int, frame_id: str, rate: Any, q: Any, present: bool,
+                lockstep: bool) -> list[tuple]:
+    """
+    Return the samples (key, stamp_ns, frame_id, value) of an Imu carrying an estimate.
+
+    The rate and the attitude q (None when the Imu has no orientation, REP 145: the gate
+    rejects it as 'no_orientation').  Real time: the attitude first, so that the step the
+    rate's arrival triggers uses this Imu's attitude; lockstep: the rate first (a
+    resynchronisation happens on it).
+    """
+    att = (ATTITUDE_KEY, stamp_ns, frame_id, q if present else None)
+    imu = (RATE_KEY, stamp_ns, frame_id, rate)
+    return [imu, att] if lockstep else [att, imu]
+
+
+def startup_summary(values: dict, cfg: Any, timing: str, dt: float, timeout: float) -> str:
+    """Return the regulator's start-up log line: law, model, inputs, timing, limits."""
+    limit = cfg.command_limit
+    estimator = values['attitude_source'] == 'estimator'
+    return (f'regulator: mode {cfg.mode}, law {cfg.law}, internal model '
+            f'{values["internal_model"]} ({cfg.internal_model.state_dim} states)'
+            + (', FEEDFORWARD baseline' if values['feedforward'] else '')
+            + (f', attitude from the estimator ({values["attitude_topic_type"]}, gain '
+               f'{cfg.estimator_gain:g})' if estimator else ', attitude from the gyro')
+            + (f', disturbance estimate (k_gamma {cfg.k_gamma:g})' if
+               cfg.disturbance_estimate else '')
+            + f', timing {timing}, dt {dt} s, input_timeout {timeout} s, command limit '
+            + ('none' if limit is None else str(limit.tolist())))

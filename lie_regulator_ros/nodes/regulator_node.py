@@ -2,47 +2,19 @@
 ``regulator_node``: the internal-model regulator (Proposition 3 torque or Proposition 2 rate).
 
 Subscribes only to what a vehicle measures: ``measurements/direction_<i>``
-(geometry_msgs/Vector3Stamped, body frame) and ``imu`` (sensor_msgs/Imu, angular rate only).
-With ``attitude_source: estimator`` it takes the vehicle estimator's attitude: from the
-same ``imu`` message's orientation (``attitude_topic_type: imu``, used when
-``orientation_covariance[0] != -1``, REP 145; an Imu without it is a rejected attitude,
-reason ``no_orientation``), or from ``attitude`` (geometry_msgs/QuaternionStamped) or
-``odom`` (nav_msgs/Odometry, child_frame_id = body_frame); the attitude is one more gated
-input (``attitude``: finite, unit within normalize_tolerance, fresh, in step), aligned with
-the rate by stamp (:func:`~lie_regulator_ros.control.regulator.estimator_attitude`), and
-the first estimate initialises the regulator (no X(0) needed).
-With ``feedforward: true`` (a baseline, off by default) it also subscribes to
-``reference/velocity`` and ``reference/acceleration`` and uses the known reference velocity
-instead of its internal model.  Publishes, stamped with the measurement time t_k:
+(geometry_msgs/Vector3Stamped, body frame) and ``imu`` (sensor_msgs/Imu: the rate, and with
+``attitude_source: estimator`` its orientation per REP 145, or the estimator's attitude on
+``attitude`` (QuaternionStamped) or ``odom`` (Odometry)); with ``feedforward: true`` (a
+baseline) also ``reference/velocity`` and ``reference/acceleration``.  Publishes, stamped
+with the measurement time t_k, ``command/torque`` (WrenchStamped; backstepping) or
+``command/body_rate`` (TwistStamped; kinematic), ``regulator/internal_model`` (delta(t_k)),
+``regulator/metrics`` ([cost, |Omega~|, |command|], layout METRICS_LABEL) and
+``/diagnostics`` every diagnostics_period s (assumptions, inputs, actuators, loop).
 
-* ``command/torque`` (geometry_msgs/WrenchStamped, torque part; mode backstepping) or
-  ``command/body_rate`` (geometry_msgs/TwistStamped, angular part; mode kinematic);
-* ``regulator/internal_model`` (std_msgs/Float64MultiArray): delta(t_k), the internal model
-  state used at this step (not published in feedforward mode);
-* ``regulator/metrics`` (std_msgs/Float64MultiArray, layout label METRICS_LABEL):
-  [cost (1/2) sum w_i |e_i|^2, |Omega~| (NaN in kinematic mode), |command|] (cost NaN in
-  a safe hold);
-* ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every diagnostics_period s of ROS
-  time (and of wall time while the loop is stalled): assumptions, inputs, actuators, loop.
-
-Every input goes through an :class:`~lie_regulator_ros.control.input_checks.InputGate`
-(frame, order, finiteness, norm, rate bound); a step uses the latest valid sample of each
-input if none is older than ``input_timeout``, else it is a safe hold (zero command,
-internal model without innovation: :func:`~lie_regulator_ros.control.regulator.safe_step`).
-States WAITING -> ACTIVE <-> SAFE_HOLD and every reason code: docs/safety.md.
-
-Lockstep: the regulator decides step k when every input stamped t_k is in (valid or not) or
-``lockstep_deadline`` s (wall, checked every quarter of it) after the first of them; only
-the step after the last one can be next (a plant that insists on another step,
-re-publishing it, resynchronises the regulator with a fresh state); a repeated step
-re-publishes the cached command.  Real-time: a step runs as soon as a complete sample set
-(every direction with the stamp of a new Imu sample) is in, dt from the Imu stamps; a
-watchdog timer (every control_period, at most every input_timeout / 5 or 10 ms) steps on
-the freshest valid inputs when a set does not complete and holds when an input is stale.
-Callbacks never raise: an error is counted, logged (throttled) and, in a step, turned into
-a safe hold.  The per-step messages come in raw and go out serialised (:mod:`.cdr`: no
-rclpy message objects on the per-step path); a malformed payload is a rejected input
-(reason ``malformed``).
+The logic is ROS-free (:class:`~lie_regulator_ros.control.regulator_loop.RegulatorLoop`;
+rules in docs/safety.md, topics and timing in docs/nodes.md).  This node reads the raw
+messages (:mod:`.cdr`; a malformed payload is a rejected input), hands the samples to the
+loop, publishes what it hands out, and never lets a callback raise.
 """
 
 import math
@@ -50,52 +22,25 @@ import time
 from typing import Any, Optional, Sequence
 
 from builtin_interfaces.msg import Time as TimeMsg
-from diagnostic_msgs.msg import DiagnosticArray
-from diagnostic_msgs.msg import DiagnosticStatus
-from diagnostic_msgs.msg import KeyValue
-from geometry_msgs.msg import QuaternionStamped
-from geometry_msgs.msg import TwistStamped
-from geometry_msgs.msg import Vector3Stamped
-from geometry_msgs.msg import WrenchStamped
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import QuaternionStamped, TwistStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Odometry
 import numpy as np
-from rclpy.clock import Clock as RclClock
-from rclpy.clock import ClockType
+from rclpy.clock import Clock as RclClock, ClockType
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64MultiArray
 
 from .. import config
-from ..control.assumptions import check_assumption1
-from ..control.assumptions import check_assumption3
-from ..control.input_checks import DIRECTION
+from ..control.assumptions import check_assumption1, check_assumption3
 from ..control.input_checks import InputGate
-from ..control.input_checks import InputSpec
-from ..control.input_checks import QUATERNION
-from ..control.input_checks import RATE
-from ..control.input_checks import VECTOR
-from ..control.regulator import ACCELERATION_KEY
-from ..control.regulator import ATTITUDE_KEY
-from ..control.regulator import RATE_KEY
-from ..control.regulator import SampledRegulator
+from ..control.regulator import ACCELERATION_KEY, ATTITUDE_KEY, RATE_KEY, SampledRegulator
 from ..control.regulator import VELOCITY_KEY
-from ..control.regulator import RegulatorState
-from ..control.regulator_loop import RegulatorLoop
+from ..control.regulator_loop import imu_samples, input_specs, RegulatorLoop, startup_summary
 from ..control.supervision import LoopSupervisor
-from ..control.supervision import statuses
 from . import cdr
-from .common import command_qos
-from .common import direction_topic
-from .common import LOCKSTEP
-from .common import LoopNode
-from .common import monitor_qos
-from .common import NodeConfigError
-from .common import ns_to_stamp
-from .common import RealtimeTicker
-from .common import run_node
-from .common import runtime_parameter_check
-from .common import sensor_qos
-from .common import stamp_to_ns
-from .common import WORLD_FRAME
+from .common import command_qos, direction_topic, LOCKSTEP, LoopNode, monitor_qos
+from .common import NodeConfigError, ns_to_stamp, RealtimeTicker, run_node
+from .common import runtime_parameter_check, sensor_qos, stamp_to_ns, WORLD_FRAME
 
 METRICS_LABEL = 'cost,rate_error_norm,command_norm'
 #: Regulator mode -> (command topic, message type).
@@ -109,16 +54,12 @@ _ATT = ATTITUDE_KEY
 ATTITUDE_TOPICS = {'imu': (Imu, 'imu', cdr.READ_IMU_ESTIMATE),
                    'quaternion': (QuaternionStamped, 'attitude', cdr.READ_QUATERNION),
                    'odometry': (Odometry, 'odom', cdr.READ_ODOMETRY)}
-_VEL = VELOCITY_KEY
-_ACC = ACCELERATION_KEY
 
 
 #: Real time: watchdog ticks per input_timeout, and the longest watchdog period (s).
 WATCHDOG_RATE = 5
 WATCHDOG_MAX_S = 0.01
-#: Deadline checks per lockstep_deadline: a step is decided 1 + 1/DEADLINE_CHECKS to
-#: 1 + 2/DEADLINE_CHECKS deadlines after its first input when an input is missing (the
-#: first check past the deadline arms it, the next decides).
+#: Deadline checks per lockstep_deadline (control.sequencing.LockstepSequencer).
 DEADLINE_CHECKS = 4
 
 
@@ -147,20 +88,9 @@ class RegulatorNode(LoopNode):
         if not self.assumption3.ok:
             self.get_logger().warning(self.assumption3.message)
         frame = values['body_frame']
-        norms = np.linalg.norm(cfg.measurements.y_ref, axis=1)
-        specs: dict[Any, InputSpec] = {
-            i: InputSpec(DIRECTION, f'direction {i}', float(norms[i]), frame)
-            for i in range(self.nu)}
-        specs[_IMU] = InputSpec(RATE, 'imu', 1.0, frame)
         self.estimator = values['attitude_source'] == 'estimator'
         self.attitude_topic_type = values['attitude_topic_type']
-        if self.estimator:
-            # Imu: the body frame; QuaternionStamped / Odometry: their world frame (any)
-            specs[_ATT] = InputSpec(QUATERNION, 'attitude',
-                                    frame=frame if self.attitude_topic_type == 'imu' else '')
-        if self.feedforward:
-            specs[_VEL] = InputSpec(VECTOR, 'reference velocity', frame=WORLD_FRAME)
-            specs[_ACC] = InputSpec(VECTOR, 'reference acceleration', frame=WORLD_FRAME)
+        specs = input_specs(values, cfg.measurements.y_ref, WORLD_FRAME)
         # The logic without ROS (control.regulator_loop): gate, sequencing, safe step,
         # supervision; this node translates messages and publishes what it hands out.
         self.loop = RegulatorLoop(
@@ -188,8 +118,9 @@ class RegulatorNode(LoopNode):
         elif self.estimator:
             topics[_ATT] = ATTITUDE_TOPICS[self.attitude_topic_type]
         if self.feedforward:
-            topics[_VEL] = (Vector3Stamped, 'reference/velocity', cdr.READ_VECTOR3)
-            topics[_ACC] = (Vector3Stamped, 'reference/acceleration', cdr.READ_VECTOR3)
+            topics[VELOCITY_KEY] = (Vector3Stamped, 'reference/velocity', cdr.READ_VECTOR3)
+            topics[ACCELERATION_KEY] = (Vector3Stamped, 'reference/acceleration',
+                                        cdr.READ_VECTOR3)
         self._subs = [
             self.create_subscription(msg_type, topic,
                                      lambda data, key=key, read=read: self.on_raw(key, data,
@@ -225,18 +156,8 @@ class RegulatorNode(LoopNode):
             # no faster than WATCHDOG_RATE per input_timeout (each tick wakes the process).
             self._steps_at_tick = 0
             self._timer = self.create_timer(self._set_watchdog(limits.timeout), self.on_timer)
-        limit = cfg.command_limit
-        self.get_logger().info(
-            f'regulator: mode {mode}, law {cfg.law}, internal model '
-            f'{values["internal_model"]} ({cfg.internal_model.state_dim} states)'
-            + (', FEEDFORWARD baseline' if self.feedforward else '')
-            + (f', attitude from the estimator ({self.attitude_topic_type}, gain '
-               f'{cfg.estimator_gain:g})' if self.estimator else ', attitude from the gyro')
-            + (f', disturbance estimate (k_gamma {cfg.k_gamma:g})' if
-               cfg.disturbance_estimate else '')
-            + f', timing {self.timing}, dt {self.steps.dt} s, input_timeout '
-            f'{limits.timeout} s, command limit '
-            + ('none' if limit is None else str(limit.tolist())))
+        self.get_logger().info(startup_summary(values, cfg, self.timing, self.steps.dt,
+                                               limits.timeout))
 
     def reset_state(self) -> None:
         """Start afresh: internal model delta = 0, attitude estimate X(0), no input kept."""
@@ -259,24 +180,6 @@ class RegulatorNode(LoopNode):
     def skipped_ticks(self) -> int:
         """Return the real-time watchdog ticks that found no new Imu sample and no step."""
         return self.loop.trigger.skipped_ticks
-
-    gate = property(lambda self: self.loop.gate, doc='The input gate (control.input_checks).')
-    supervisor = property(lambda self: self.loop.supervisor,
-                          doc='The safe-hold state machine and counters (control.supervision).')
-    sequencer = property(lambda self: self.loop.sequencer,
-                         doc='The lockstep sequencer (control.sequencing).')
-    trigger = property(lambda self: self.loop.trigger,
-                       doc='The real-time trigger (control.sequencing).')
-
-    @property
-    def state(self) -> RegulatorState:
-        """Return the regulator's state after the last step."""
-        return self.loop.state
-
-    @property
-    def k(self) -> int:
-        """Return the last step decided (-1: none yet)."""
-        return self.loop.k
 
     # ---------------------------------------------------------------------- parameters
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
@@ -306,32 +209,15 @@ class RegulatorNode(LoopNode):
         self._on_message(i, msg, msg.vector)
 
     def on_imu(self, msg: Imu) -> None:
-        """
-        Take an Imu sample as a message object (never raises).
-
-        Its angular velocity, and with attitude_source estimator (attitude_topic_type imu)
-        its orientation (when orientation_covariance[0] != -1), as :meth:`on_raw` does.
-        """
+        """Take an Imu sample as a message object, as :meth:`on_raw` does (never raises)."""
         if not (self.estimator and self.attitude_topic_type == 'imu'):
             self._on_message(_IMU, msg, msg.angular_velocity)
             return
         o, w = msg.orientation, msg.angular_velocity
-        self._take_imu(stamp_to_ns(msg.header.stamp), msg.header.frame_id, [w.x, w.y, w.z],
-                       [o.x, o.y, o.z, o.w], msg.orientation_covariance[0] != -1.0)
-
-    def _take_imu(self, stamp_ns: int, frame_id: str, rate: Sequence[float],
-                  q: Sequence[float], present: bool) -> None:
-        """
-        Take an Imu carrying the rate and the estimator's attitude (REP 145: present).
-
-        Real time: the attitude first, so that the step the rate's arrival triggers uses
-        this Imu's attitude; lockstep: the rate first (a resynchronisation happens on it).
-        """
-        if self.timing != LOCKSTEP:
-            self.on_attitude(stamp_ns, frame_id, q, present)
-        self.on_sample(_IMU, stamp_ns, frame_id, rate)
-        if self.timing == LOCKSTEP:
-            self.on_attitude(stamp_ns, frame_id, q, present)
+        for sample in imu_samples(stamp_to_ns(msg.header.stamp), msg.header.frame_id,
+                                  [w.x, w.y, w.z], [o.x, o.y, o.z, o.w],
+                                  msg.orientation_covariance[0] != -1.0, self.loop.lockstep):
+            self.on_sample(*sample)
 
     def on_vector(self, key: str, msg: Vector3Stamped) -> None:
         """Take the reference velocity or acceleration (feedforward; never raises)."""
@@ -346,34 +232,23 @@ class RegulatorNode(LoopNode):
         try:
             stamp_ns, frame_id, value, *child = read(data)
         except cdr.CdrError as err:
-            self.supervisor.received += 1
-            self.gate.reject(key, 'malformed', str(err))
-            if key == _IMU and self.estimator and self.attitude_topic_type == 'imu':
-                self.gate.reject(_ATT, 'malformed', str(err))
+            self.supervisor.received += 1     # no stamp to sequence it by: counted, logged
+            for bad in [key] + ([_ATT] if read is cdr.READ_IMU_ESTIMATE else []):
+                self.gate.reject(bad, 'malformed', str(err))
             self._log_rejection()
             return
         if read is cdr.READ_IMU_ESTIMATE:
-            # one Imu: the rate, and the estimator's attitude (REP 145: covariance[0] = -1
-            # means there is none)
-            self._take_imu(stamp_ns, frame_id, value[5:8], value[0:4], value[4] != -1.0)
-        elif read is cdr.READ_ODOMETRY:
-            body = self.gate.specs[_IMU].frame
-            if body and child and child[0] != body:
-                # rejected in sequence (lockstep: its step need not wait for the deadline)
-                self.on_sample(_ATT, stamp_ns, frame_id, None, reject=(
-                    'wrong_frame', f'child_frame_id {child[0]!r}, expected {body!r}'))
-                return
-            self.on_attitude(stamp_ns, frame_id, value[0:4], True)
-        elif key == _ATT:
-            self.on_attitude(stamp_ns, frame_id, value, True)
+            # one Imu: the rate (at 5..7), the attitude (0..3) if covariance[0] != -1
+            for sample in imu_samples(stamp_ns, frame_id, value[5:8], value[0:4],
+                                      value[4] != -1.0, self.loop.lockstep):
+                self.on_sample(*sample)
+        elif read is cdr.READ_ODOMETRY and self.gate.specs[_IMU].frame not in ('', *child):
+            # rejected in sequence (lockstep: its step need not wait for the deadline)
+            self.on_sample(_ATT, stamp_ns, frame_id, None, reject=(
+                'wrong_frame', f'child_frame_id {child[0]!r}, expected '
+                f'{self.gate.specs[_IMU].frame!r}'))
         else:
-            self.on_sample(key, stamp_ns, frame_id, value)
-
-    def on_attitude(self, stamp_ns: int, frame_id: str, q: Sequence[float],
-                    present: bool) -> None:
-        """Take an estimator's attitude quaternion (x, y, z, w) (never raises)."""
-        # None: the gate rejects it ('no_orientation'), in sequence with the step's inputs
-        self.on_sample(_ATT, stamp_ns, frame_id, q if present else None)
+            self.on_sample(key, stamp_ns, frame_id, value[0:4] if key == _ATT else value)
 
     def on_sample(self, key: Any, stamp_ns: int, frame_id: str, value: Sequence[float],
                   reject: Optional[tuple[str, str]] = None) -> None:
@@ -488,15 +363,9 @@ class RegulatorNode(LoopNode):
             ages_at = self.steps.ns(self.k) if self.k >= 0 else None
         else:
             ages_at = self.get_clock().now().nanoseconds
-        cfg = self.regulator.config
-        parts = statuses(
-            self.get_fully_qualified_name(), self.supervisor, self.gate,
-            self.supervisor.period_counts(self.gate.rejected), assumption1=self.assumption1,
-            assumption3=self.assumption3, regulator=cfg, mode=self.mode,
-            feedforward=self.feedforward, timing=self.timing, ages_at=ages_at,
-            disturbance=self.state.disturbance if cfg.disturbance_estimate else None,
-            missed=None if lockstep else self.ticker.missed,
-            skipped_ticks=None if lockstep else self.trigger.skipped_ticks)
+        parts = self.loop.statuses(self.get_fully_qualified_name(), self.assumption1,
+                                   self.assumption3, self.mode, self.timing, ages_at,
+                                   None if lockstep else self.ticker.missed)
         arr.status = [DiagnosticStatus(level=bytes([p.level]), name=p.name,
                                        hardware_id='lie_regulator_ros', message=p.message,
                                        values=[KeyValue(key=k, value=v) for k, v in p.values])
@@ -504,15 +373,18 @@ class RegulatorNode(LoopNode):
         self._pub_diag.publish(cdr.encode_diagnostic_array(arr))
 
 
-def _supervised(name: str) -> property:
-    return property(lambda self: getattr(self.supervisor, name),
-                    doc=f'The run\'s {name} (:class:`~..control.supervision.LoopSupervisor`).')
+def _delegated(part: str, name: str) -> property:
+    """Return a read-only node attribute that is `name` of the node's `part`."""
+    return property(lambda self: getattr(getattr(self, part), name), doc=f'{part}.{name}')
 
 
-# The state and counters of the run, read as node attributes (tests, tools, the demo).
+# The loop's parts and state (gate, supervisor, sequencer, trigger, state, k: the last step
+# decided) and the run's state and counters, read as node attributes (tests, tools, demo).
+for _name in ('gate', 'supervisor', 'sequencer', 'trigger', 'state', 'k'):
+    setattr(RegulatorNode, _name, _delegated('loop', _name))
 for _name in (*LoopSupervisor.COUNTERS, 'hold_counts', 'run_state', 'hold_reason',
               'hold_detail', 'last_error', 'last_info', 'last_command'):
-    setattr(RegulatorNode, _name, _supervised(_name))
+    setattr(RegulatorNode, _name, _delegated('supervisor', _name))
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:
