@@ -8,6 +8,8 @@ state transitions and the diagnostics levels.
 """
 
 from pathlib import Path
+import subprocess
+import sys
 from types import SimpleNamespace
 
 import numpy as np
@@ -226,8 +228,6 @@ def test_the_loop_steps_republishes_resyncs_and_holds_without_ros():
 
 
 def test_the_loop_logic_imports_no_ros():
-    import subprocess
-    import sys
     code = ('import sys; import lie_regulator_ros.control.regulator_loop; '
             "bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py')"
             " or m.endswith('_msgs')]; assert not bad, bad")
