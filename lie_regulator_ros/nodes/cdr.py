@@ -420,6 +420,41 @@ def pose_writer(frame_id: str) -> StampedWriter:
     return StampedWriter(frame_id, POSE_DOUBLES, POSE_ORIENTATION, 4)
 
 
+class _ImuEstimateWriter(StampedWriter):
+    """An Imu writer of orientation and angular velocity (values: qx, qy, qz, qw, wx, wy, wz)."""
+
+    def __init__(self, frame_id: str, orientation_variance: float,
+                 rate_variance: float) -> None:
+        """Build the template: both covariances diagonal, no linear acceleration."""
+        fixed = {IMU_LINEAR_ACCELERATION_COVARIANCE: -1.0}
+        for j in (0, 4, 8):
+            fixed[IMU_ORIENTATION_COVARIANCE + j] = orientation_variance
+            fixed[IMU_ANGULAR_VELOCITY_COVARIANCE + j] = rate_variance
+        super().__init__(frame_id, IMU_DOUBLES, 0, 4, fixed)
+        self._rate = struct.Struct('<3d')
+        self._rate_at = self._values_at + 8 * IMU_ANGULAR_VELOCITY
+
+    def encode(self, sec: int, nanosec: int, values: Sequence[float]) -> bytes:
+        """Return the payload with this stamp, orientation values[0:4], rate values[4:7]."""
+        buf = self._buf
+        _STAMP_LE.pack_into(buf, 4, sec, nanosec)
+        self._values.pack_into(buf, self._values_at, *values[0:4])
+        self._rate.pack_into(buf, self._rate_at, *values[4:7])
+        return bytes(buf)
+
+
+def imu_estimate_writer(frame_id: str, orientation_variance: float,
+                        rate_variance: float) -> StampedWriter:
+    """
+    Return a sensor_msgs/Imu writer of an estimator's output (orientation and rate).
+
+    As MAVROS ``imu/data``: the orientation (REP 145: the body in the world frame) with a
+    diagonal covariance, the bias-corrected angular velocity, no linear acceleration
+    (covariance[0] = -1).  Values: qx, qy, qz, qw, wx, wy, wz.
+    """
+    return _ImuEstimateWriter(frame_id, orientation_variance, rate_variance)
+
+
 def command_writer(msg_type: Any, frame_id: str) -> StampedWriter:
     """Return a WrenchStamped (torque) or TwistStamped (angular) writer (values: x, y, z)."""
     if msg_type not in (WrenchStamped, TwistStamped):

@@ -1,42 +1,26 @@
 """
 ``plant_node``: the rigid body (or kinematic) plant in place of the vehicle's hardware.
 
-Subscribes to ``reference/direction_<i>`` (inertial directions X_d y°_i from the exosystem)
-and to the command: ``command/torque`` (geometry_msgs/WrenchStamped, torque part) for the
-rigid body, ``command/body_rate`` (geometry_msgs/TwistStamped, angular part) for the
-kinematic plant.  Publishes, stamped with the sample time t_k:
+Subscribes to ``reference/direction_<i>`` (X_d y°_i from the exosystem) and the command
+(``command/torque`` for the rigid body, ``command/body_rate`` for the kinematic plant).
+Publishes, stamped with the sample time t_k: ``measurements/direction_<i>`` (y_i = R^T X_d
+y°_i, seeded noise; not with ``publish_directions: false``), ``imu`` (the raw gyro, REP 145
+without orientation; with ``estimator: true`` the estimator's output as MAVROS
+``imu/data``: orientation R exp(eps) and the bias-corrected rate, the raw gyro then on
+``imu/data_raw``), ``ground_truth/attitude`` and ``ground_truth/pose`` (R, for evaluation
+and RViz2/Foxglove) and, in lockstep, ``/clock`` (the plant owns time).  Topics, frames and
+covariances: docs/nodes.md.
 
-* ``measurements/direction_<i>`` (Vector3Stamped, frame ``base_link``): y_i = R^T X_d y°_i,
-  with optional seeded Gaussian noise (not with ``publish_directions: false``, when
-  direction_sensor_node computes them from the estimator's attitude);
-* ``imu`` (sensor_msgs/Imu, ``base_link``): without an estimator (``estimator: false``)
-  the raw gyro, angular_velocity = Omega + bias + noise, no orientation and no linear
-  acceleration (``orientation_covariance[0] = -1`` and
-  ``linear_acceleration_covariance[0] = -1``, REP 145); with ``estimator: true`` the
-  estimator's output, as MAVROS ``imu/data``: orientation R exp(eps) (covariance the
-  white error's variance) and the bias-corrected rate Omega + residual bias + noise;
-* ``imu/data_raw`` (sensor_msgs/Imu, with ``estimator: true``): the raw gyro;
-* ``ground_truth/attitude`` (QuaternionStamped, ``world``) and ``ground_truth/pose``
-  (PoseStamped, ``world``, for RViz2 and Foxglove): R, for evaluation only;
-* ``/clock`` (rosgraph_msgs/Clock, lockstep only): the plant owns time.
-
-The sensor errors (gyro bias and random walk, estimator error) are the seeded processes of
-:class:`~lie_regulator_ros.sim.sensors.SensorErrors`, applied by the simulator's own kernel
-(``sim.kernels.plant_sense``); ``disturbance_torque`` is added to the command
-(:meth:`~lie_regulator_ros.sim.components.SampledPlant.advance`): a lockstep run sends
-the sampled simulator's numbers.  In real time the Imu runs at ``imu_rate_multiple``
-samples per control period (the directions and ground truth at the control rate).
-
-Lockstep step k: publish /clock t_k; when every reference direction stamped t_k is in,
-measure and publish; on the command stamped t_k advance by dt
-(:meth:`~lie_regulator_ros.sim.components.SampledPlant.advance`) and publish /clock t_{k+1}.
-Start waits until the endpoints are matched; a steady-clock watchdog re-publishes the
-current step after watchdog_period s without progress.  Real-time: a timer at
-control_period integrates with the latest command held, or with zero once no command has
-arrived for ``command_timeout`` (a dead or stalled regulator; counted in
-``timed_out_periods``, logged on entry and exit).  Messages go out serialised and
-come in raw (:mod:`.cdr`: no rclpy message objects on the per-step path); a malformed
-input is counted in ``malformed`` and dropped.
+The sensor errors are the seeded processes of :class:`~lie_regulator_ros.sim.sensors.
+SensorErrors` applied by the simulator's kernel (``sim.kernels.plant_sense``); the plant
+is :class:`~lie_regulator_ros.sim.components.SampledPlant` (with ``disturbance_torque``):
+a lockstep run sends the sampled simulator's numbers.  Lockstep step k: publish /clock
+t_k; when every reference direction of t_k is in, measure and publish; on the command of
+t_k advance by dt and publish /clock t_{k+1} (start once the endpoints are matched; a
+steady-clock watchdog re-publishes a step without progress).  Real time: a timer at
+``imu_rate_multiple`` ticks per period integrates with the latest command, or zero after
+``command_timeout`` without one.  Messages go out serialised and come in raw (:mod:`.cdr`);
+a malformed input is counted in ``malformed`` and dropped.
 """
 
 import math
@@ -57,8 +41,8 @@ from sensor_msgs.msg import Imu
 
 from .. import config
 from .. import lie
-from ..sim import kernels as sim_kernels
 from ..sim.components import PlantState, SampledPlant
+from ..sim.plant_timing import CommandTimeout, StartDelay
 from ..sim.sensors import SensorErrors
 from . import cdr
 from .common import BODY_FRAME
@@ -123,26 +107,17 @@ class PlantNode(LoopNode):
         # Done when the plant finishes: executors can spin on it (demo, bench).
         self.finished_future = Future()
         self.measured = False      # measurements of step k published
-        self.command: np.ndarray = np.zeros(self.group.tangent_dim)
-        self.command_timeout_ns = int(round(values['command_timeout'] * 1e9))
-        self._command_ns: Optional[int] = None      # real time: arrival of the held command
-        self.timed_out_periods = 0
-        self._timed_out = False
+        # real time: the held command or zero (sim.plant_timing)
+        self.hold = CommandTimeout(int(round(values['command_timeout'] * 1e9)),
+                                   self.group.tangent_dim)
         self._dirs: dict[int, list] = {}
         # Outgoing messages: serialised per step into these templates (see .cdr).
         self._meas_writer = cdr.vector3_writer(BODY_FRAME)
         self._imu_writer = cdr.imu_rate_writer(BODY_FRAME, cfg.rate_noise_std ** 2)
-        # with an estimator: orientation (4), its covariance (9), the rate (3)
-        var = cfg.estimator_attitude_noise ** 2
-        self._orientation_cov = [var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var]
-        fixed = {cdr.IMU_LINEAR_ACCELERATION_COVARIANCE: -1.0}
-        for j in (0, 4, 8):
-            fixed[cdr.IMU_ANGULAR_VELOCITY_COVARIANCE + j] = cfg.rate_noise_std ** 2
-        self._estimate_writer = cdr.StampedWriter(BODY_FRAME, cdr.IMU_DOUBLES, 0,
-                                                  cdr.IMU_ANGULAR_VELOCITY + 3, fixed)
+        self._estimate_writer = cdr.imu_estimate_writer(
+            BODY_FRAME, cfg.estimator_attitude_noise ** 2, cfg.rate_noise_std ** 2)
         self._truth_writer = cdr.quaternion_writer(WORLD_FRAME)
         self._pose_writer = cdr.pose_writer(WORLD_FRAME)
-        self._rate_out, self._q_out = np.empty(3), np.empty(4)
         self._clock_writer = cdr.ClockWriter()
         self._payloads: list[bytes] = []        # measurements, Imu, ground truth of step k
         self.stale = 0
@@ -172,8 +147,7 @@ class PlantNode(LoopNode):
         if self.timing == LOCKSTEP:
             self._pub_clock = self.create_publisher(Clock, '/clock', lockstep_qos())
             self.watchdog_period = values['watchdog_period']
-            self.start_delay = values['start_delay']
-            self._matched_since: Optional[float] = None
+            self._start = StartDelay(values['start_delay'])
             self._wait_log = Throttle(5.0)
             self._wait_log()                   # first report after 5 s of waiting
             self._last_progress = time.monotonic()
@@ -240,13 +214,9 @@ class PlantNode(LoopNode):
             if not self.autostart:
                 return
             missing = self.unmatched_endpoints()
-            if missing:
-                self._matched_since = None
-                if self._wait_log():
-                    self.get_logger().info(f'plant: waiting for peers on {", ".join(missing)}')
-            elif self._matched_since is None:
-                self._matched_since = time.monotonic()
-            elif time.monotonic() - self._matched_since >= self.start_delay:
+            if missing and self._wait_log():
+                self.get_logger().info(f'plant: waiting for peers on {", ".join(missing)}')
+            if self._start.ready(not missing, time.monotonic()):
                 self.start()
             return
         if time.monotonic() - self._last_progress < self.watchdog_period:
@@ -300,8 +270,7 @@ class PlantNode(LoopNode):
             if finite:
                 # Timed by its arrival on the plant's clock: a wrong stamp cannot keep a
                 # command alive (or kill it).
-                self.command = np.array(command)
-                self._command_ns = self.get_clock().now().nanoseconds
+                self.hold.receive(command, self.get_clock().now().nanoseconds)
             return
         k = self.steps.step_of_ns(stamp_ns)
         if k != self.k or not self.measured or self.finished:
@@ -311,7 +280,6 @@ class PlantNode(LoopNode):
             self.stale += 1
             self.get_logger().error(f'plant: non-finite command at step {k}; waiting')
             return
-        self.command = np.array(command)
         if self.last_step is not None and self.k >= self.last_step:
             self._finish(f' ({self.steps.time_of(self.k)} s)')
             return
@@ -333,27 +301,16 @@ class PlantNode(LoopNode):
         """
         Return the Imu payloads of one IMU sample: imu (and imu/data_raw, estimator).
 
-        rate: the body rate with the white gyro noise; control_instant: lockstep's sample
-        of a control period (:meth:`.SensorErrors.periods`, the simulator's draws), else
-        the next IMU sample.  Without bias or estimator the rate goes out as it is.
+        rate: the body rate with the white gyro noise; control_instant: see
+        :meth:`.SensorErrors.imu`.  Without bias or estimator the rate goes out as it is.
         """
         if not (self.sensors.active or self.estimator):
             return [self._imu_writer.encode(sec, nanosec, rate)]
-        if control_instant:
-            bias, eps = (v[0] for v in self.sensors.periods(1))
-        else:
-            bias, eps = self.sensors.next_sample()
-        X = np.ascontiguousarray(self.state.X, dtype=float).reshape(9)
-        r = np.array(rate, dtype=float)
-        zero = np.zeros(3)
-        sim_kernels.plant_sense(X, r, zero, self.sensors.rate_offset(bias[None])[0], eps,
-                                self._rate_out, self._q_out)
+        imu_rate, q, raw = self.sensors.imu(self.state.X, rate, control_instant)
         if not self.estimator:
-            return [self._imu_writer.encode(sec, nanosec, self._rate_out.tolist())]
-        imu = self._estimate_writer.encode(sec, nanosec, self._q_out.tolist()
-                                           + self._orientation_cov + self._rate_out.tolist())
-        sim_kernels.plant_sense(X, r, zero, bias, eps, self._rate_out, self._q_out)
-        return [imu, self._imu_writer.encode(sec, nanosec, self._rate_out.tolist())]
+            return [self._imu_writer.encode(sec, nanosec, imu_rate)]
+        return [self._estimate_writer.encode(sec, nanosec, q + imu_rate),
+                self._imu_writer.encode(sec, nanosec, raw)]
 
     def _measure_and_publish(self, stamp_ns: int, inertial: list) -> None:
         y, rate = self.plant.measure_lists(self.state, inertial, self.rng)
@@ -377,20 +334,19 @@ class PlantNode(LoopNode):
     # ------------------------------------------------------------------------ real time
     def applied_command(self, now_ns: int) -> np.ndarray:
         """Return the command to apply at now_ns: the held one, or zero once it is stale."""
-        stale = (self.command_timeout_ns > 0 and self._command_ns is not None
-                 and now_ns - self._command_ns > self.command_timeout_ns)
-        if stale != self._timed_out:
-            self._timed_out = stale
-            if stale:
-                self.get_logger().warning(
-                    f'plant: no command for more than {self.command_timeout_ns / 1e9:g} s '
-                    '(command_timeout); applying zero until a fresh command comes')
-            else:
-                self.get_logger().info('plant: fresh command again; applying it')
-        if stale:
-            self.timed_out_periods += 1
-            return np.zeros_like(self.command)
-        return self.command
+        command, change = self.hold.applied(now_ns)
+        if change == 'timed_out':
+            self.get_logger().warning(
+                f'plant: no command for more than {self.hold.timeout_ns / 1e9:g} s '
+                '(command_timeout); applying zero until a fresh command comes')
+        elif change == 'fresh':
+            self.get_logger().info('plant: fresh command again; applying it')
+        return command
+
+    @property
+    def timed_out_periods(self) -> int:
+        """Return the real-time periods that applied zero for want of a fresh command."""
+        return self.hold.timed_out_periods
 
     def _on_timer(self) -> None:
         now = self.get_clock().now()

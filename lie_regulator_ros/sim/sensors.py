@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from ..config import PlantConfig
+from . import kernels
 
 #: Second stream of the plant's noise_seed (the first is the measurement noise).
 SENSOR_STREAM = 1
@@ -111,3 +112,20 @@ class SensorErrors:
         if not self.cfg.estimator:
             eps = np.zeros_like(eps)
         return np.ascontiguousarray(bias[picks]), np.ascontiguousarray(eps[picks])
+
+    def imu(self, X: np.ndarray, rate: list, control_instant: bool) -> tuple[list, list, list]:
+        """
+        Return what one IMU sample reports: (imu rate, estimate q (x, y, z, w), raw rate).
+
+        X: the attitude (3, 3); rate: the body rate with the white gyro noise;
+        control_instant: the sample of a control period (:meth:`periods`, the simulator's
+        draws), else the next IMU sample.  The imu rate carries :meth:`rate_offset`, the
+        raw one the bias; applied by the simulator's kernel (``kernels.plant_sense``).
+        """
+        bias, eps = (v[0] for v in self.periods(1)) if control_instant else self.next_sample()
+        x = np.ascontiguousarray(X, dtype=float).reshape(9)
+        r, zero = np.array(rate, dtype=float), np.zeros(3)
+        out, q, raw = np.empty(3), np.empty(4), np.empty(3)
+        kernels.plant_sense(x, r, zero, self.rate_offset(bias[None])[0], eps, out, q)
+        kernels.plant_sense(x, r, zero, bias, eps, raw, np.empty(4))
+        return out.tolist(), q.tolist(), raw.tolist()

@@ -70,6 +70,15 @@ def test_writers_give_what_rclpy_deserialises(frame, sec, nsec, v, q):
     assert deserialize_message(data, Imu) == ref
     assert len(data) == len(serialize_message(ref))
 
+    # an estimator's Imu (imu/data): orientation with its covariance, and the rate
+    q = (v[0], v[1], v[2], 0.5)
+    _set(ref.orientation, 'xyzw', q)
+    for j in (0, 4, 8):
+        ref.orientation_covariance[j] = 1e-4
+    data = cdr.imu_estimate_writer(frame, 1e-4, 0.25).encode(sec, nsec, q + tuple(v))
+    assert deserialize_message(data, Imu) == ref
+    assert cdr.READ_IMU_ESTIMATE(data)[2] == q + (1e-4,) + tuple(v)
+
 
 @settings(max_examples=200, deadline=None)
 @given(frame=FRAMES, sec=SECS, nsec=NSECS, v=VEC3, other=VEC3)
