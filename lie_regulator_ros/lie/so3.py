@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import base
+from . import kernels
 
 __all__ = [
     'DUPLICATION',
@@ -40,7 +41,9 @@ __all__ = [
     'identity',
     'inverse',
     'log',
+    'matrix_to_quaternion',
     'project_to_algebra',
+    'quaternion_to_matrix',
     'vee',
     'wedge',
 ]
@@ -212,3 +215,20 @@ def check_element(r: ArrayLike, name: str = 'X', tol: float = 1e-6) -> np.ndarra
 
 
 DUPLICATION, Q, GROUP = base.group_from_module('SO3', globals(), _BASIS)
+
+
+def matrix_to_quaternion(r: ArrayLike) -> tuple[float, float, float, float]:
+    """
+    Return the unit quaternion (x, y, z, w), w >= 0, of one rotation (Shepperd's method).
+
+    r: (3, 3), or its 9 entries row-major.  The scalar kernel :func:`.kernels.to_quaternion`
+    (the simulator's own conversion, so that the nodes send the simulator's numbers).
+    """
+    flat = r.ravel().tolist() if isinstance(r, np.ndarray) else [float(v) for v in r]
+    return kernels.to_quaternion(tuple(flat))
+
+
+def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """Return the rotation (3, 3) of a quaternion (x, y, z, w), normalised first."""
+    return np.array(kernels.from_quaternion(float(x), float(y), float(z),
+                                            float(w))).reshape(3, 3)

@@ -45,7 +45,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from .. import config
-from ..lie import kernels as so3_kernels
+from ..lie.so3 import matrix_to_quaternion, quaternion_to_matrix  # noqa: F401 - re-exported
 
 LOCKSTEP = 'lockstep'
 REALTIME = 'realtime'
@@ -265,23 +265,6 @@ def monitor_qos() -> QoSProfile:
 def direction_topic(prefix: str, i: int) -> str:
     """Return the relative topic name of direction i, e.g. 'measurements/direction_0'."""
     return f'{prefix}/direction_{i}'
-
-
-def matrix_to_quaternion(R: Any) -> tuple[float, float, float, float]:
-    """
-    Return the unit quaternion (x, y, z, w), w >= 0, of a rotation (Shepperd's method).
-
-    R: (3, 3) array, or its 9 entries row-major as floats; :func:`..lie.kernels.to_quaternion`
-    (the simulator's own conversion, so the nodes send the simulator's numbers).
-    """
-    r = R.ravel().tolist() if isinstance(R, np.ndarray) else [float(v) for v in R]
-    return so3_kernels.to_quaternion(tuple(r))
-
-
-def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
-    """Return the rotation matrix (3, 3) of a quaternion (x, y, z, w), normalised first."""
-    return np.array(so3_kernels.from_quaternion(float(x), float(y), float(z),
-                                                float(w))).reshape(3, 3)
 
 
 def vector3(msg: Any) -> np.ndarray:

@@ -51,7 +51,7 @@ from . import cdr
 from .common import direction_topic
 from .common import LOCKSTEP
 from .common import LoopNode
-from .common import quaternion_to_matrix
+from ..lie.so3 import quaternion_to_matrix
 from .common import run_node
 from .common import sensor_qos
 from .common import WORLD_FRAME

@@ -35,7 +35,7 @@ from .common import direction_topic
 from .common import lockstep_qos
 from .common import LOCKSTEP
 from .common import LoopNode
-from .common import matrix_to_quaternion
+from ..lie.so3 import matrix_to_quaternion
 from .common import RealtimeTicker
 from .common import run_node
 from .common import sensor_qos
