@@ -65,7 +65,7 @@ class Exosystem:
         object.__setattr__(self, 'C', C)
         object.__setattr__(self, 'w0', w0)
         # Contiguous transposes: a strided operand sends small batched products through a
-        # slow BLAS path (measured 100x on (10000, 18) @ (18, 3)).
+        # much slower BLAS path.
         object.__setattr__(self, 'S_T', np.ascontiguousarray(S.T))
         object.__setattr__(self, 'C_T', np.ascontiguousarray(C.T))
 
@@ -107,7 +107,7 @@ class Exosystem:
         Return the exact transition matrix Phi = expm(S dt), (m, m); cached per dt.
 
         Computed in closed form from the spectrum of the skew S (S = U diag(-i mu) U^H):
-        Phi = Re(U diag(exp(-i mu dt)) U^H), ~20 us for m = 18 instead of a Pade expm.
+        Phi = Re(U diag(exp(-i mu dt)) U^H), cheaper than a Pade expm.
         """
         def build() -> np.ndarray:
             mu, U = self._spectrum()

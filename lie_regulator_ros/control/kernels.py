@@ -187,8 +187,8 @@ def sparse(A: np.ndarray) -> np.ndarray:
 
     Pairs are in increasing column order and padded with (0, 0.0), so :func:`row_dot` adds
     the same products in the same order as a dense row product (the zeros add nothing).
-    Measured on the paper's model (m = 18): 89 ns for A delta + G beta against 148 ns dense
-    (a compressed-row layout without the padding took 128 ns: its loop bounds cost more).
+    The harmonic model has at most three non-zeros per row, so a product costs a fraction
+    of a dense one; the padding keeps the loop bounds fixed (bench/bench_regulator_step.py).
     """
     A = np.asarray(A, dtype=float)
     cols = [np.flatnonzero(row) for row in A]
@@ -387,7 +387,8 @@ def node_step(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np.nda
     """
     :func:`node_step_ext` without a measured attitude or feedforward: the node's call.
 
-    Six arguments: numba's dispatch costs ~60 ns per argument, the largest part of a step.
+    Six arguments: numba's dispatch cost grows with each argument, and it is the largest
+    part of a step.
     """
     return node_step_ext(consts, state, y, rate, dt, _NO_ARRAY, _NO_ARRAY, out)
 

@@ -3,10 +3,8 @@ CDR (de)serialisation of the loop's per-step messages, straight to and from floa
 
 The loop nodes publish serialised messages (``Publisher.publish(bytes)``) and take them with
 raw subscriptions: rclpy's conversion between a Python message object and the rmw's C
-message costs 8-33 us per message (a Vector3Stamped takes 18 us to deserialise, an Imu 33),
-more than the loop's own computation; :mod:`struct` does the same job in well under 1 us.
-Measured in the lockstep ping-pong with no computation: 236 us CPU per step with rclpy's
-message objects, 70 us with serialised messages (bench/results/RESULTS.md).
+message costs more than the loop's own computation; :mod:`struct` does the same job for a
+fraction of it (the ping-pong floors of bench/results/RESULTS.md compare both).
 
 The wire format is the one rmw_fastrtps and rmw_cyclonedds use for ROS 2 messages: a
 4-byte encapsulation header (``00 01 00 00``, plain CDR little-endian; ``00 00`` is

@@ -50,7 +50,7 @@ from ..lie.so3 import matrix_to_quaternion, quaternion_to_matrix  # noqa: F401 -
 LOCKSTEP = 'lockstep'
 REALTIME = 'realtime'
 EXECUTORS = ('events', 'single')
-#: Executor used by the executables and the demo (measured faster, see docs/nodes.md).
+#: Executor used by the executables and the demo (the faster one, see docs/nodes.md).
 DEFAULT_EXECUTOR = 'events'
 #: Parameters that may change at run time (validated by the set-parameters callback).
 RUNTIME_PARAMETERS = frozenset({'k_p', 'k_i', 'k_d', 'diagnostics_period', 'torque_limit',
@@ -323,8 +323,8 @@ class RealtimeTicker:
     Each call of :meth:`due` is one timer tick, at least one period after the previous one
     (rcl skips the calls a late timer could not make, keeping its phase).  The period grid
     is anchored at the least late tick seen: a timer's latency is >= 0, so a tick less late
-    than the first one is on time (anchoring at the first tick took it for a repeat of the
-    previous period, then counted the next tick as a missed period).  A tick one or more
+    than the first one is on time (anchored at the first tick, an early tick would look
+    like a repeat of the previous period and the next like a missed one).  A tick one or more
     whole periods behind the grid means that many periods were skipped: counted in
     ``missed``.
     """
@@ -382,8 +382,8 @@ def spin_until(executor: Executor, done: Callable[[], bool], timeout: Optional[f
     Spin `executor` until done() or `timeout` seconds (wall) pass; return done().
 
     The executor runs its own loop (``spin_until_future_complete``) instead of one
-    Python-level ``spin_once`` per event, which cost three nodes in one process at 1 kHz
-    about 0.1 ms of CPU per period (measured, docs/nodes.md).  A steady-clock timer on the
+    Python-level ``spin_once`` per event, whose cost matters at 1 kHz (docs/nodes.md).  A
+    steady-clock timer on the
     executor's first node checks done() every `poll` s, and the future `wake` (if given)
     ends the spin when it completes: rclpy 7.1's EventsExecutor does not return at the
     timeout of ``spin_until_future_complete`` while events keep coming, so neither a
@@ -502,8 +502,8 @@ class LoopNode(Node):
     raises NodeConfigError from the constructor, after destroying the half-built node.
     Lockstep nodes take their time from the message stamps (the plant owns /clock) and do
     not read the ROS clock, so use_sim_time is left as given (default false): rclpy's
-    TimeSource would add a /clock subscription and callback per node, measured at ~50 us
-    of CPU per step for the exosystem and regulator together (docs/nodes.md).
+    TimeSource would add a /clock subscription and a callback per step to every node
+    (docs/nodes.md).
     """
 
     SECTION = ''

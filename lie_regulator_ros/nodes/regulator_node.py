@@ -146,7 +146,7 @@ class RegulatorNode(LoopNode):
                                              self._on_diag_timer, clock=steady)
         if self.timing == LOCKSTEP:
             # A periodic check, not a one-shot timer re-armed per step: re-arming wakes the
-            # executor's timer thread every step (~5 % of the loop's CPU).
+            # executor's timer thread every step.
             self._deadline = self.create_timer(
                 values['lockstep_deadline'] / DEADLINE_CHECKS, self._on_deadline_check,
                 clock=steady)
