@@ -35,6 +35,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- numba compiles the numeric kernels (rosdep key python3-numba). -->
   <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <!-- The MCAP writer needs the `mcap` Python library (with zstandard and lz4).
        rosdistro has no python3-mcap / python3-zstandard key; the pip key
        mcap-ros2-support installs mcap (and with it zstandard and lz4) from PyPI.

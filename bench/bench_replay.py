@@ -5,7 +5,7 @@ Benchmark: bag replay at ``--rate 1`` and ``--rate 2``, and the recorder's cost 
   without ``--no-record`` as subprocesses (the user's command, each with its own Fast DDS
   set-up), interleaved pairs, the demo's own ``steps/s`` line; medians.
 * Replay: the bag of the first recorded demo is replayed with
-  :class:`lie_regulator_ros.bag.replay.BagPlayer` (what ``lie-regulator replay`` runs) at
+  :class:`lie_regulator_ros.tools.replay.BagPlayer` (what ``lie-regulator replay`` runs) at
   rates 1 and 2 (interleaved repetitions), timing :meth:`BagPlayer.run`, to a raw
   subscriber of every topic (reliable, keep_all, EventsExecutor, counting) in another
   process (bench/replay_sink.py: how replayed messages reach a user's nodes; this row
@@ -146,7 +146,7 @@ def time_replay(bag: Path, rate: float, domain: int,
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.task import Future
-    from lie_regulator_ros.bag.replay import BagPlayer
+    from lie_regulator_ros.tools.replay import BagPlayer
     from lie_regulator_ros.bag.rostypes import import_message_type
     from lie_regulator_ros.nodes.common import make_executor
     saved = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')

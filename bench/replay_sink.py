@@ -25,7 +25,7 @@ def main(argv: list) -> int:
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from lie_regulator_ros.bag.reader import BagReader
-    from lie_regulator_ros.bag.replay import CLOCK_TOPIC
+    from lie_regulator_ros.tools.replay import CLOCK_TOPIC
     from lie_regulator_ros.bag.rostypes import import_message_type
     from lie_regulator_ros.nodes.common import make_executor
 

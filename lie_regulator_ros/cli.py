@@ -9,15 +9,17 @@ Subcommands::
     lie-regulator montecarlo CONFIG.yaml --n N [--duration S] [--seed K] [--out DIR]
                              [--threshold E] [--weights W1,W2,...] [--no-equilibria]
     lie-regulator demo [CONFIG.yaml] ...        (ROS 2 nodes; needs rclpy)
-    lie-regulator bag-info | replay | bag-recover ...   (bag tools, when available)
+    lie-regulator bag-info | bag-recover BAG    (bag storage; no ROS)
+    lie-regulator replay BAG ...                 (republish a bag; needs rclpy)
     lie-regulator plot BAG [--out DIR]           (the paper's figures from a bag)
     lie-regulator replay-regulator BAG [--params-file CONFIG] [-p NAME=VALUE] [--out BAG2]
 
-simulate, compare and montecarlo need no ROS.  The ROS parts are imported only when their
-subcommand runs.  Exit codes: 0 success, 1 runtime failure, 2 bad arguments or a bad
-scenario file (the message names the offending key, no traceback).  A progress bar is
-drawn on stderr for runs longer than a couple of seconds when stderr is a terminal (never
-when CI is set).
+simulate, compare, montecarlo, bag-info and bag-recover need no ROS: rclpy (with the
+nodes and the tools on top of them, :mod:`lie_regulator_ros.tools`) is imported only when a
+subcommand that needs it runs, and matplotlib only when a figure is drawn.  Exit codes: 0
+success, 1 runtime failure, 2 bad arguments or a bad scenario file (the message names the
+offending key, no traceback).  A progress bar (tqdm) is drawn on stderr for runs longer
+than a couple of seconds when stderr is a terminal (never when CI is set).
 """
 
 import argparse
@@ -25,13 +27,27 @@ import datetime
 import os
 from pathlib import Path
 import sys
-import time
 from typing import Any, Callable, Optional, Sequence
 
 from lie_regulator_ros.argtypes import positive_float, positive_int
+from lie_regulator_ros.config import load_scenario
+from lie_regulator_ros.config import scenario_with
+from lie_regulator_ros.scenario_files import DEFAULT_DEMO_CONFIG
+from lie_regulator_ros.scenario_files import default_demo_config
+from lie_regulator_ros.sim.closed_loop import simulate
+from lie_regulator_ros.sim.experiments import compare
+from lie_regulator_ros.sim.experiments import equilibrium_escape
+from lie_regulator_ros.sim.experiments import montecarlo
+from lie_regulator_ros.sim.report import assumption_reports
+from lie_regulator_ros.sim.report import format_checkpoints
+from lie_regulator_ros.sim.report import format_table
+from lie_regulator_ros.sim.report import summary
+from lie_regulator_ros.sim.report import write_json
+from lie_regulator_ros.sim.report import write_trajectory
+from lie_regulator_ros.tools import bag_cli
+from tqdm import tqdm
 
 PROG = 'lie-regulator'
-DEFAULT_DEMO_CONFIG = 'config/paper_so3_backstepping.yaml'
 #: Subcommands whose handler is imported only when they run.
 _LAZY_HELP = {'demo': 'run the ROS 2 demo: exosystem, plant and regulator nodes (needs rclpy)'}
 
@@ -54,66 +70,79 @@ def _weights(text: str) -> list[float]:
     return values
 
 
-def _quiet() -> bool:
-    """Return True when progress output must stay off (not a terminal, or CI)."""
+def progress_enabled(stream: Any = None) -> bool:
+    """
+    Return True when a progress bar may be drawn on `stream` (default stderr).
+
+    Off when the environment variable CI is set to anything but '', 0, false or no, and
+    when the stream is not a terminal (a log file, a pipe, captured test output).
+    """
     ci = os.environ.get('CI', '').strip().lower()
     if ci not in ('', '0', 'false', 'no'):
-        return True
+        return False
+    stream = sys.stderr if stream is None else stream
     try:
-        return not sys.stderr.isatty()
+        return bool(stream.isatty())
     except (AttributeError, ValueError):
-        return True
+        return False
+
+
+def _terminal_size(stream: Any) -> tuple[int, int]:
+    """Return (columns, lines) of the terminal `stream` is; 80 x 24 where it reports none."""
+    try:
+        size = os.get_terminal_size(stream.fileno())
+    except (AttributeError, ValueError, OSError):
+        return 80, 24
+    return size.columns or 80, size.lines or 24
 
 
 class ProgressBar:
     """
-    Text progress bar on stderr, drawn only after `delay` seconds and only on a terminal.
+    A tqdm progress bar on stderr, shown only after `delay` seconds and only on a terminal.
 
-    Call the object with the fraction done (0..1); call :meth:`close` at the end.
+    Call the object with the fraction done (0..1); :meth:`close` (or the end of a ``with``
+    block) ends the line. `enabled` defaults to :func:`progress_enabled` of the stream.
     """
+
+    #: The fraction is counted in steps of 1 / STEPS.
+    STEPS = 1000
+    FORMAT = '{desc} [{bar:30}] {percentage:5.1f}%  {elapsed}  eta {remaining}'
 
     def __init__(self, label: str, delay: float = 2.0, enabled: Optional[bool] = None,
                  stream: Any = None) -> None:
-        """Start the clock; `enabled` defaults to "stderr is a terminal and CI is unset"."""
+        """Start the clock (nothing is drawn before `delay` seconds)."""
         self.label = label
-        self.delay = delay
-        self.enabled = (not _quiet()) if enabled is None else enabled
-        self.stream = stream or sys.stderr
-        self.start = time.perf_counter()
-        self.drawn = False
-        self._last = -1.0
+        self.stream = sys.stderr if stream is None else stream
+        self.enabled = progress_enabled(self.stream) if enabled is None else bool(enabled)
+        self._count = 0
+        # The size is given: tqdm draws nothing on a terminal that reports 0 lines or columns.
+        columns, lines = _terminal_size(self.stream)
+        self._bar = tqdm(total=self.STEPS, desc=label, delay=delay, file=self.stream,
+                         disable=not self.enabled, mininterval=0.1, leave=True, ascii=' #',
+                         bar_format=self.FORMAT, ncols=columns, nrows=lines)
 
     def __call__(self, fraction: float) -> None:
-        """Redraw for `fraction` done (throttled to ~10 Hz)."""
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        elapsed = now - self.start
-        if elapsed < self.delay or now - self._last < 0.1:
-            return
-        self._last = now
-        f = min(max(fraction, 0.0), 1.0)
-        width = 30
-        fill = int(round(f * width))
-        eta = elapsed * (1.0 - f) / f if f > 0 else float('nan')
-        self.stream.write(f'\r{self.label} [{"#" * fill}{"." * (width - fill)}] '
-                          f'{100 * f:5.1f}%  {elapsed:6.1f} s  eta {eta:6.1f} s ')
-        self.stream.flush()
-        self.drawn = True
+        """Advance the bar to `fraction` done (tqdm throttles the redraws to 10 Hz)."""
+        count = int(round(min(max(fraction, 0.0), 1.0) * self.STEPS))
+        if count > self._count:
+            self._bar.update(count - self._count)
+            self._count = count
 
     def close(self) -> None:
-        """Finish the line (at 100 %) if anything was drawn."""
-        if self.drawn:
-            self._last = -1.0
-            self(1.0)
-            self.stream.write('\n')
-            self.stream.flush()
-            self.drawn = False
+        """End the line (if anything was drawn)."""
+        self._bar.close()
+
+    def __enter__(self) -> 'ProgressBar':
+        """Return the bar itself."""
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Close the bar, also when the run failed or was interrupted."""
+        self.close()
 
 
 def _load(path: str, weights: Optional[list[float]] = None):
     """Load a scenario; a bad file or override becomes a UsageError naming the key."""
-    from .config import load_scenario, scenario_with
     try:
         scenario = load_scenario(path)
         if weights is not None:
@@ -130,7 +159,6 @@ def _check_horizon(duration: float, dt: float) -> None:
 
 def _check_assumptions(scenario) -> list:
     """Print failed assumption checks to stderr once; Assumption 1 failing is an error."""
-    from .sim.report import assumption_reports
     reports = assumption_reports(scenario)
     for r in reports:
         if r.ok:
@@ -158,21 +186,18 @@ def _attitude_label(scenario) -> Optional[str]:
 # --------------------------------------------------------------------------- simulate
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Run one scenario; write summary.json, trajectory.npz, metrics.csv and PNG plots."""
-    from .sim.closed_loop import simulate
+    # matplotlib: imported only by the commands that draw figures
     from .sim.plots import plot_errors
-    from .sim.report import format_checkpoints, summary, write_json, write_trajectory
     scenario = _load(args.config)
     _check_assumptions(scenario)
     mode = args.mode or scenario.sim_mode
     duration = args.duration or scenario.duration
     _check_horizon(duration, args.dt or (scenario.sim_dt if mode == 'continuous'
                                          else scenario.control_period))
-    bar = ProgressBar(f'{scenario.name} ({mode})')
-    try:
+    with ProgressBar(f'{scenario.name} ({mode})') as bar:
         traj = simulate(scenario, duration=duration, dt=args.dt, mode=mode,
                         record_every=args.record_every, progress=bar)
-    finally:
-        bar.close()
+        bar(1.0)
     out = _out_dir(args.out, scenario.name)
     info = summary(scenario, traj, duration, config=str(args.config))
     files = write_trajectory(out, traj)
@@ -196,20 +221,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- compare
 def cmd_compare(args: argparse.Namespace) -> int:
     """Compare the three internal models on one scenario: table, JSON and a plot."""
-    from .sim.experiments import compare
+    # matplotlib: imported only by the commands that draw figures
     from .sim.plots import plot_compare
-    from .sim.report import format_table, write_json
     scenario = _load(args.config)
     _check_assumptions(scenario)
     if args.duration is not None and args.window >= args.duration:
         raise UsageError(f'--window: {args.window:g} s must be shorter than the run '
                          f'({args.duration:g} s)')
-    bar = ProgressBar(f'compare {scenario.name}')
-    try:
+    with ProgressBar(f'compare {scenario.name}') as bar:
         result = compare(scenario, duration=args.duration, dt=args.dt, mode=args.mode,
                          progress=bar, window=args.window)
-    finally:
-        bar.close()
+        bar(1.0)
     out = _out_dir(args.out, scenario.name, '-compare')
     curves = result.pop('curves')
     steady = {r['label']: r['steady_attitude_error'] for r in result['rows']}
@@ -236,9 +258,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- montecarlo
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """Monte Carlo over uniform initial attitudes, plus the escape from the equilibria."""
-    from .sim.experiments import equilibrium_escape, montecarlo
+    # matplotlib: imported only by the commands that draw figures
     from .sim.plots import plot_equilibria, plot_settling_histogram
-    from .sim.report import write_json
     scenario = _load(args.config, args.weights)
     reports = _check_assumptions(scenario)
     duration = args.duration or scenario.duration
@@ -246,12 +267,10 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         print(f'{PROG}: note: montecarlo runs batched in continuous mode (the scenario '
               f'file says {scenario.sim_mode})', file=sys.stderr)
     out = _out_dir(args.out, scenario.name, '-montecarlo')
-    bar = ProgressBar(f'montecarlo N={args.n}')
-    try:
+    with ProgressBar(f'montecarlo N={args.n}') as bar:
         mc = montecarlo(scenario, args.n, duration, seed=args.seed, threshold=args.threshold,
                         dt=args.dt, progress=bar)
-    finally:
-        bar.close()
+        bar(1.0)
     report: dict[str, Any] = {'montecarlo': mc.report,
                               'assumptions': {r.name: r.message for r in reports}}
     files = [plot_settling_histogram(
@@ -269,13 +288,11 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         print(f'settling time: min {s["min"]:.1f} s, median {s["median"]:.1f} s, '
               f'90 % {s["p90"]:.1f} s, max {s["max"]:.1f} s')
     if not args.no_equilibria and scenario.group.name == 'SO3':
-        bar = ProgressBar('equilibria')
-        try:
+        with ProgressBar('equilibria') as bar:
             eq = equilibrium_escape(scenario, duration, perturbation=args.perturbation,
                                     per_equilibrium=args.per_equilibrium, seed=args.seed,
                                     threshold=args.threshold, dt=args.dt, progress=bar)
-        finally:
-            bar.close()
+            bar(1.0)
         report['equilibria'] = eq.report
         files.append(plot_equilibria(
             eq.t, eq.distance, eq.attitude_error, eq.labels, out / 'equilibria.png',
@@ -300,31 +317,10 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- demo
-def default_demo_config() -> str:
-    """
-    Path of the default demo scenario (paper_so3_backstepping.yaml).
-
-    Looked up relative to the working directory, then the source tree, then the installed
-    share directory of the package.
-    """
-    name = Path(DEFAULT_DEMO_CONFIG).name
-    candidates = [Path(DEFAULT_DEMO_CONFIG),
-                  Path(__file__).resolve().parents[1] / 'config' / name]
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory('lie_regulator_ros'))
-                          / 'config' / name)
-    except Exception:  # noqa: B902 - ament_index missing or package not installed
-        pass
-    for path in candidates:
-        if path.is_file():
-            return str(path)
-    return DEFAULT_DEMO_CONFIG
-
-
 def run_demo(argv: Sequence[str]) -> int:
     """Parse the demo's own arguments and run it (imports the ROS demo lazily)."""
     try:
+        # rclpy: only the demo needs ROS, the other commands run without it
         from .nodes import demo
     except ImportError as err:
         print(f'{PROG} demo: error: the ROS 2 demo is not available ({err}); it needs '
@@ -347,7 +343,7 @@ def run_demo(argv: Sequence[str]) -> int:
 
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
-    """Build the argument parser (bag subcommands are added when their module imports)."""
+    """Build the argument parser (no ROS import: the ROS tools load when they run)."""
     parser = argparse.ArgumentParser(
         prog=PROG,
         description='Output regulation on matrix Lie groups (de Marco, Marconi, Hamel, '
@@ -412,12 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description=_LAZY_HELP['demo'] + '; see lie-regulator demo --help.')
     p.add_argument('demo_args', nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
 
-    try:
-        from .bag import cli as bag_cli
-    except ImportError:
-        bag_cli = None
-    if bag_cli is not None:
-        bag_cli.add_subcommands(sub)
+    bag_cli.add_subcommands(sub)
     return parser
 
 

@@ -1,8 +1,10 @@
 """
-``lie-regulator`` subcommands for bags and recorded runs.
+The ROS-free ``lie-regulator`` bag subcommands: ``bag-info`` and ``bag-recover``.
 
-``bag-info``, ``replay``, ``bag-recover``, ``plot`` (:mod:`.plot`) and ``replay-regulator``
-(:mod:`.open_loop`).
+They read and repair bag files only, so they sit in the storage layer and run without a ROS
+installation. The subcommands that need rclpy (``replay``, ``plot``, ``replay-regulator``)
+are in :mod:`lie_regulator_ros.tools.bag_cli`, which registers these two as well, in the
+order ``lie-regulator --help`` lists them.
 
 The ``lie-regulator`` command registers them with :func:`add_subcommands` and dispatches::
 
@@ -21,10 +23,10 @@ import json
 import sys
 from typing import Any, Optional, Sequence
 
-from lie_regulator_ros.argtypes import non_negative_float, positive_float, positive_int
 from lie_regulator_ros.bag.info import bag_info
 from lie_regulator_ros.bag.info import format_bag_info
 from lie_regulator_ros.bag.reader import BagError
+from lie_regulator_ros.bag.recover import recover_bag
 from lie_regulator_ros.bag.writer import COMPRESSIONS
 
 
@@ -44,7 +46,6 @@ def cmd_bag_info(args: argparse.Namespace) -> int:
 
 def cmd_bag_recover(args: argparse.Namespace) -> int:
     """Rebuild the summary of unclosed MCAP files of ``args.bag`` and its metadata.yaml."""
-    from lie_regulator_ros.bag.recover import recover_bag
     try:
         report = recover_bag(args.bag, compression=args.compression,
                              keep_backup=args.keep_backup)
@@ -55,89 +56,8 @@ def cmd_bag_recover(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_replay(args: argparse.Namespace) -> int:
-    """Replay ``args.bag`` on the ROS graph (``ROS_DOMAIN_ID`` of the environment)."""
-    from lie_regulator_ros.bag.replay import replay
-    try:
-        count = replay(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
-                       publish_clock=not args.no_clock, clock_frequency=args.clock_frequency,
-                       wait_for_subscribers=args.wait, timeout=args.duration)
-    except (BagError, OSError, ValueError) as err:
-        print(f'lie-regulator replay: error: {err}', file=sys.stderr)
-        return 1
-    print(f'replayed {count} messages')
-    return 0
-
-
-def _parameter(text: str) -> tuple:
-    name, sep, value = text.partition('=')
-    if not sep or not name.strip():
-        raise argparse.ArgumentTypeError(f'{text!r}: expected NAME=VALUE, e.g. k_p=3.0')
-    import yaml
-    try:
-        parsed = yaml.safe_load(value)
-    except yaml.YAMLError:
-        parsed = value
-    return name.strip(), parsed
-
-
-def cmd_plot(args: argparse.Namespace) -> int:
-    """Draw the paper's error figures from a bag of the loop."""
-    from lie_regulator_ros.bag.plot import plot_bag
-    try:
-        paths, data = plot_bag(args.bag, args.out, config_path=args.config,
-                               namespace=args.namespace, zoom_after=args.zoom_after)
-    except (BagError, OSError) as err:
-        print(f'lie-regulator plot: error: {err}', file=sys.stderr)
-        return 1
-    except ValueError as err:
-        print(f'lie-regulator plot: error: {err}', file=sys.stderr)
-        return 2
-    m = data.metrics
-    print(f'{args.bag}: {len(data.t)} steps, t = {data.t[0]:g} .. {data.t[-1]:g} s; '
-          f'scenario: {data.scenario_source}')
-    final = [f'tr(I - R_e) = {m["attitude_error"][-1]:.3e}']
-    if m['rate_error'] is not None:
-        final.append(f'|Omega~| = {m["rate_error"][-1]:.3e} rad/s')
-    if m['internal_model_error'] is not None:
-        final.append(f'|w - delta| = {m["internal_model_error"][-1]:.3e}')
-    print('  final ' + ', '.join(final))
-    for note in data.notes:
-        print(f'  note: {note}')
-    for path in paths:
-        print(f'  wrote {path}')
-    return 0
-
-
-def cmd_replay_regulator(args: argparse.Namespace) -> int:
-    """Feed a bag's measurements to a fresh regulator; compare (or write) its commands."""
-    from lie_regulator_ros.bag.open_loop import replay_regulator
-    try:
-        report = replay_regulator(
-            args.bag, args.params_file, dict(args.param or []), namespace=args.namespace,
-            out=args.out, domain_id=args.domain_id, isolated=not args.visible,
-            executor_kind=args.executor, max_steps=args.max_steps,
-            progress=None if args.quiet else lambda line: print(line, flush=True))
-    except (BagError, OSError) as err:
-        print(f'lie-regulator replay-regulator: error: {err}', file=sys.stderr)
-        return 1
-    except (ValueError, FileExistsError) as err:
-        print(f'lie-regulator replay-regulator: error: {err}', file=sys.stderr)
-        return 2
-    print(report.summary())
-    if report.interrupted:
-        return 130
-    return 1 if args.check and not report.identical else 0
-
-
-def add_subcommands(subparsers: Any) -> None:
-    """
-    Register the bag subcommands on an argparse subparsers object.
-
-    ``bag-info``, ``replay``, ``bag-recover``, ``plot`` and ``replay-regulator``.
-
-    Each subparser gets ``handler`` (and ``func``) defaults set to its handler.
-    """
+def add_bag_info(subparsers: Any) -> None:
+    """Register ``bag-info`` on an argparse subparsers object."""
     info = subparsers.add_parser(
         'bag-info', help='summarise a bag (like ros2 bag info)',
         description='Summarise a bag directory or a bare .mcap file (like ros2 bag info).')
@@ -145,24 +65,9 @@ def add_subcommands(subparsers: Any) -> None:
     info.add_argument('--json', action='store_true', help='print the summary as JSON')
     info.set_defaults(handler=cmd_bag_info, func=cmd_bag_info)
 
-    play = subparsers.add_parser(
-        'replay', help='republish a bag with its timing and /clock',
-        description='Republish the recorded messages (raw) with their original relative '
-                    'timing scaled by --rate, publishing /clock from the log times.')
-    play.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
-    play.add_argument('--rate', type=positive_float, default=1.0,
-                      help='playback speed factor (> 0, default 1)')
-    play.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics')
-    play.add_argument('--loop', action='store_true', help='start over at the end')
-    play.add_argument('--no-clock', action='store_true', help='do not publish /clock')
-    play.add_argument('--clock-frequency', type=non_negative_float, default=100.0,
-                      help='Hz of /clock updates between messages (default 100)')
-    play.add_argument('--wait', type=non_negative_float, default=1.0,
-                      help='seconds to wait for subscribers before playing (default 1)')
-    play.add_argument('--duration', type=positive_float, default=None,
-                      help='stop after this many wall seconds')
-    play.set_defaults(handler=cmd_replay, func=cmd_replay)
 
+def add_bag_recover(subparsers: Any) -> None:
+    """Register ``bag-recover`` on an argparse subparsers object."""
     recover = subparsers.add_parser(
         'bag-recover', help='repair a bag after a crash (summary, metadata.yaml)',
         description='Rebuild a valid MCAP (summary, indexes) from an unclosed or truncated '
@@ -174,60 +79,20 @@ def add_subcommands(subparsers: Any) -> None:
                          help='keep each rewritten original as <file>.mcap.bak')
     recover.set_defaults(handler=cmd_bag_recover, func=cmd_bag_recover)
 
-    plot = subparsers.add_parser(
-        'plot', help="draw the paper's error figures from a bag of the loop",
-        description='Compute tr(I - R_e) (ground_truth/attitude, reference/attitude), '
-                    '|Omega~| (regulator/metrics) and |w - delta| (regulator/internal_model '
-                    'and the exosystem) per step from a bag and draw them as the simulator '
-                    'does: <scenario>_bag_errors.png and <scenario>_bag_errors_zoom.png.')
-    plot.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
-    plot.add_argument('--out', metavar='DIR',
-                      help='output directory (default: the directory holding the bag)')
-    plot.add_argument('--config', metavar='CONFIG.yaml',
-                      help='scenario file (default: the one stored in the bag by '
-                           'lie-regulator demo; without any: X_r = I, time from the first '
-                           'stamp, no |w - delta|)')
-    plot.add_argument('--namespace', metavar='NS',
-                      help='the loop namespace, if the bag holds several')
-    plot.add_argument('--zoom-after', type=non_negative_float, default=260.0, metavar='S',
-                      help='start of the zoomed figure in s (default 260, as the paper)')
-    plot.set_defaults(handler=cmd_plot, func=cmd_plot)
 
-    rr = subparsers.add_parser(
-        'replay-regulator', help='open loop: feed the measurements of a bag to a fresh regulator',
-        description='Feed the recorded measurements (directions, Imu) of a bag, step by '
-                    'step in lockstep, to a fresh regulator node and compare what it '
-                    'publishes with the recorded commands, internal model, metrics and '
-                    'diagnostics, byte for byte. With the parameters of the run they are '
-                    'identical; with other gains (-p k_p=3) the tool reports how much the '
-                    'command changes. The replay runs with ROS discovery off unless '
-                    '--visible, so it never commands a live loop.')
-    rr.add_argument('bag', metavar='BAG', help='bag directory or .mcap file (from step 0)')
-    rr.add_argument('--params-file', metavar='CONFIG.yaml',
-                    help='regulator params file (default: the scenario stored in the bag)')
-    rr.add_argument('-p', '--param', action='append', type=_parameter, metavar='NAME=VALUE',
-                    help='regulator parameter override (repeatable), e.g. -p k_p=3.0')
-    rr.add_argument('--out', metavar='BAG2',
-                    help='write the fed inputs and the regenerated outputs to this new bag')
-    rr.add_argument('--check', action='store_true',
-                    help='exit with code 1 unless every output is byte-identical')
-    rr.add_argument('--namespace', metavar='NS',
-                    help='the loop namespace, if the bag holds several')
-    rr.add_argument('--domain-id', type=int, default=None,
-                    help='ROS domain of the replay (default $ROS_DOMAIN_ID)')
-    rr.add_argument('--visible', action='store_true',
-                    help='join the ROS graph (default: discovery off, invisible to others)')
-    rr.add_argument('--executor', choices=('events', 'single'), default='events',
-                    help='rclpy executor (default events)')
-    rr.add_argument('--max-steps', type=positive_int, default=None, metavar='N',
-                    help='feed at most N steps')
-    rr.add_argument('--quiet', action='store_true', help='no progress lines')
-    rr.set_defaults(handler=cmd_replay_regulator, func=cmd_replay_regulator)
+def add_subcommands(subparsers: Any) -> None:
+    """
+    Register ``bag-info`` and ``bag-recover`` on an argparse subparsers object.
+
+    Each subparser gets ``handler`` (and ``func``) defaults set to its handler.
+    """
+    add_bag_info(subparsers)
+    add_bag_recover(subparsers)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Run one bag subcommand standalone; ``argv`` excludes the program name."""
-    parser = argparse.ArgumentParser(prog='lie-regulator', description='Bag tools.')
+    """Run one of these subcommands standalone; ``argv`` excludes the program name."""
+    parser = argparse.ArgumentParser(prog='lie-regulator', description='Bag storage tools.')
     add_subcommands(parser.add_subparsers(dest='command', required=True))
     args = parser.parse_args(argv)
     return args.handler(args)

@@ -13,7 +13,9 @@ What a bag of the regulator loop holds: the scenario it ran with, its topics, it
 :func:`bag_scenario` rebuilds the :class:`~lie_regulator_ros.config.Scenario` from them (or
 from a params file given instead), :func:`find_topic` locates a loop topic in a possibly
 namespaced bag, and :func:`decode` deserialises a recorded message with its Python class
-(rclpy, imported on first use). Used by :mod:`.plot` and :mod:`.open_loop`.
+(rclpy, imported on first use). Used by the demo (:mod:`lie_regulator_ros.nodes.demo`)
+and the bag tools (:mod:`lie_regulator_ros.tools.bag_plot`,
+:mod:`lie_regulator_ros.tools.open_loop`).
 """
 
 from dataclasses import dataclass
@@ -168,6 +170,7 @@ def decode(message: BagMessage) -> Any:
 
     :raises BagError: if the type has no Python bindings.
     """
+    # rclpy only here: the storage layer imports without ROS
     from rclpy.serialization import deserialize_message
     cls = import_message_type(message.type)
     if cls is None:

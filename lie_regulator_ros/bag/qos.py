@@ -207,6 +207,7 @@ def profile_to_rclpy(profile: Mapping[str, Any]) -> Any:
     ``unknown`` policies become SYSTEM_DEFAULT, a depth of 0 with keep_last becomes 10, and
     infinite durations become unspecified (the rmw default, which is infinite).
     """
+    # rclpy only here: the storage layer imports without ROS
     from rclpy.duration import Duration
     from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                            ReliabilityPolicy)

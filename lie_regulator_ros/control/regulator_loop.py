@@ -78,7 +78,7 @@ class RegulatorLoop:
     def sample(self, key: Hashable, stamp_ns: int, frame_id: str, value: Any,
                now_ns: Optional[int] = None, reject: Optional[tuple[str, str]] = None) -> None:
         """
-        Take one input sample (stamp in integer ns, its frame, its values).
+        Take one input: its key, stamp (integer ns), frame and values.
 
         now_ns: the node's clock (real time); reject: (reason, detail) of a sample already
         found invalid, sequenced and counted as such.
@@ -193,7 +193,7 @@ class RegulatorLoop:
 
     def statuses(self, name: str, assumption1: Any, assumption3: Any, mode: str,
                  timing: str, ages_at: Optional[int], missed: Optional[int]) -> list:
-        """Return the /diagnostics statuses (:func:`.supervision.statuses`) of now."""
+        """Return what /diagnostics reports now (:func:`.supervision.statuses`)."""
         cfg = self.regulator.config
         return statuses(name, self.supervisor, self.gate,
                         self.supervisor.period_counts(self.gate.rejected),
@@ -204,7 +204,7 @@ class RegulatorLoop:
                         skipped_ticks=None if missed is None else self.trigger.skipped_ticks)
 
     def error(self, where: str, err: BaseException) -> None:
-        """Count and log a callback error (callbacks never raise)."""
+        """Count and log what a callback raised (callbacks never raise)."""
         self.outputs.log('error', self.supervisor.record_error(where, err))
 
 

@@ -11,6 +11,9 @@ the general regulator can take the group as a parameter.
 
 from typing import Dict, Union
 
+import numpy as np
+from numpy.typing import ArrayLike
+
 from . import base, se2, se3, sl3, so3
 from .base import MatrixLieGroup
 
@@ -22,6 +25,7 @@ __all__ = [
     'SL3',
     'SO3',
     'base',
+    'check_in_group',
     'get_group',
     'se2',
     'se3',
@@ -57,3 +61,14 @@ def get_group(name: Union[str, MatrixLieGroup]) -> MatrixLieGroup:
     allowed = ', '.join(GROUPS)
     raise ValueError(f'unknown Lie group {name!r}: expected one of {allowed} '
                      f"(case-insensitive, parentheses optional, e.g. 'SO(3)' or 'so3')")
+
+
+def check_in_group(x: ArrayLike, group: Union[str, MatrixLieGroup], name: str = 'X',
+                   tol: float = 1e-6) -> np.ndarray:
+    """
+    Validate that ``x`` (..., n, n) is an element of ``group`` and return it as float64.
+
+    ``group`` is a MatrixLieGroup or a name accepted by :func:`get_group` ('SO3', 'SE(3)',
+    ...).  Equivalent to ``get_group(group).check_element(x, name, tol)``.
+    """
+    return get_group(group).check_element(x, name=name, tol=tol)

@@ -23,7 +23,6 @@ __all__ = [
     'as_float_array',
     'check_finite',
     'check_homogeneous_bottom_row',
-    'check_in_group',
     'check_residual',
     'check_rotation_block',
     'check_shape',
@@ -99,20 +98,6 @@ def check_residual(residual: ArrayLike, tol: float, name: str, group: str, what:
         where = f' (worst at index {tuple(int(i) for i in np.unravel_index(flat, res.shape))})'
     raise ValueError(
         f'{name}: not in {group}: {what} = {worst:.1e} exceeds tolerance {tol:g}{where}')
-
-
-def check_in_group(x: ArrayLike, group: 'MatrixLieGroup | str', name: str = 'X',
-                   tol: float = 1e-6) -> np.ndarray:
-    """
-    Validate that ``x`` (..., n, n) is an element of ``group`` and return it as float64.
-
-    ``group`` is a MatrixLieGroup or a name accepted by ``lie.get_group`` ('SO3', 'SE(3)',
-    ...). Equivalent to ``group.check_element(x, name, tol)``.
-    """
-    if not isinstance(group, MatrixLieGroup):
-        from . import get_group  # deferred: the package imports this module
-        group = get_group(group)
-    return group.check_element(x, name=name, tol=tol)
 
 
 def check_rotation_block(r: np.ndarray, name: str, tol: float, group: str,

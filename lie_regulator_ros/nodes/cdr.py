@@ -32,6 +32,8 @@ from geometry_msgs.msg import TwistStamped
 from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
 ENCAPSULATION_LE = b'\x00\x01\x00\x00'
@@ -364,7 +366,6 @@ def read_clock(data: bytes) -> int:
     """Return the time (integer nanoseconds) of a serialised rosgraph_msgs/Clock."""
     order = _byte_order(data, 'rosgraph_msgs/Clock')
     if order is None:
-        from rosgraph_msgs.msg import Clock
         clock = deserialize(data, Clock, 'rosgraph_msgs/Clock').clock
         return clock.sec * _NS + clock.nanosec
     if len(data) < 12:
@@ -375,7 +376,6 @@ def read_clock(data: bytes) -> int:
 
 def deserialize(data: bytes, msg_type: Any, type_name: str) -> Any:
     """Deserialise through rclpy (the rmw's own CDR); CdrError if it refuses."""
-    from rclpy.serialization import deserialize_message
     try:
         return deserialize_message(data, msg_type)
     except Exception as err:  # noqa: B902 - the rmw raises its own error types

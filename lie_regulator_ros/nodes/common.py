@@ -33,6 +33,7 @@ from rclpy.clock import ClockType
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor
+from rclpy.experimental import EventsExecutor
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -359,7 +360,6 @@ class RealtimeTicker:
 def make_executor(context: Context, kind: str = DEFAULT_EXECUTOR) -> Executor:
     """Return an 'events' (rclpy.experimental.EventsExecutor) or 'single' executor."""
     if kind == 'events':
-        from rclpy.experimental import EventsExecutor
         try:
             sys.stderr.fileno()
         except (AttributeError, OSError, ValueError):

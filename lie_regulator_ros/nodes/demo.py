@@ -32,14 +32,18 @@ from geometry_msgs.msg import TwistStamped
 from geometry_msgs.msg import Vector3Stamped
 from geometry_msgs.msg import WrenchStamped
 import numpy as np
+import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64MultiArray
 
 from .. import config
+from ..bag.loopbag import scenario_custom_data
+from ..scenario_files import default_demo_config
 from .common import direction_topic
 from .common import EXECUTORS
 from .common import lockstep_qos
@@ -50,6 +54,11 @@ from .common import quaternion_to_matrix
 from .common import spin_until
 from .common import StepClock
 from .common import vector3
+from .exosystem_node import ExosystemNode
+from .plant_node import PlantNode
+from .recorder_node import configure_fastdds_reader_limits
+from .recorder_node import Recorder
+from .regulator_node import RegulatorNode
 
 DEFAULT_EXECUTOR = 'events'
 _IGNORED_TOPICS = ('/rosout', '/parameter_events')
@@ -215,7 +224,6 @@ def run(args: argparse.Namespace) -> int:
     """Run the demo; return the exit code (0 ok, 2 bad scenario, 1 loop failure)."""
     path = getattr(args, 'config', None)
     if path is None:
-        from ..cli import default_demo_config
         path = default_demo_config()
     try:
         scenario = config.load_scenario(path)
@@ -250,6 +258,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _plots(result: dict, scenario: config.Scenario, run_dir: Path) -> None:
     try:
+        # matplotlib: imported only when plots are drawn
         from ..sim.plots import plot_errors
     except ImportError as err:
         _print(f'demo: plots skipped (lie_regulator_ros.sim.plots not available: {err})')
@@ -283,7 +292,6 @@ def run_lockstep(path: str, duration: float, *, run_dir: Optional[Path] = None,
     (recorded in the bag's custom_data with the scenario).
     """
     if record:
-        from .recorder_node import configure_fastdds_reader_limits
         configure_fastdds_reader_limits()   # before the first rclpy.init of the process
     with SignalStop() as stop:
         return _run_lockstep(path, duration, stop, run_dir=run_dir, record=record,
@@ -299,11 +307,6 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
                   overrides: Optional[dict[str, list[Parameter]]],
                   progress: Optional[Callable[[str], None]],
                   timeout: Optional[float]) -> Optional[dict]:
-    import rclpy
-    from .exosystem_node import ExosystemNode
-    from .plant_node import PlantNode
-    from .regulator_node import RegulatorNode
-
     scenario = config.load_scenario(path)
     say = progress or (lambda text: None)
     context = Context()
@@ -458,8 +461,6 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
 
 def message_info_compat(node: Node) -> None:
     """Make `node`'s with-message-info subscriptions (now and later) work on any executor."""
-    from rclpy.subscription import Subscription
-
     def wrap(sub: Subscription) -> Subscription:
         if sub._callback_type is Subscription.CallbackType.WithMessageInfo \
                 and not isinstance(sub.callback, MessageInfoCallback):
@@ -492,11 +493,6 @@ def _exosystem_states(scenario: config.Scenario, ks: np.ndarray, dt: float) -> n
 def _make_recorder(context: Context, run_dir: Optional[Path], scenario_path: str,
                    overrides: dict[str, dict[str, Any]], tap: Sequence[Node] = ()
                    ) -> tuple[Any, str]:
-    try:
-        from ..bag.loopbag import scenario_custom_data
-        from .recorder_node import Recorder
-    except ImportError as err:
-        return None, f'not recorded (recorder not available: {err})'
     bag_dir = Path(run_dir or default_run_dir()) / 'bag'
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
     try:
@@ -510,7 +506,6 @@ def _make_recorder(context: Context, run_dir: Optional[Path], scenario_path: str
 
 def main(argv: Optional[list[str]] = None) -> int:
     """Run the demo as ``python -m lie_regulator_ros.nodes.demo [CONFIG] [options]``."""
-    from ..cli import default_demo_config
     parser = argparse.ArgumentParser(prog='lie-regulator demo', description=__doc__.split(
         '\n\n')[0].strip())
     add_arguments(parser)

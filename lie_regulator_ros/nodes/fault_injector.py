@@ -33,6 +33,11 @@ from .common import make_executor
 from .common import set_vector3
 from .common import spin_until
 from .common import vector3
+from .demo import LoopMonitor
+from .demo import publishers_matched
+from .exosystem_node import ExosystemNode
+from .plant_node import PlantNode
+from .regulator_node import RegulatorNode
 
 #: rule(step or sequence number, channel) -> True to drop / corrupt that message.
 Rule = Callable[[int, int], bool]
@@ -137,12 +142,6 @@ def run_lockstep_with_faults(path: str, duration: float, context: Context, *,
     every loop topic before the plant starts.  prepare(exosystem, plant, regulator) runs
     before the loop starts (e.g. to wrap more publishers).
     """
-    from .demo import LoopMonitor
-    from .demo import publishers_matched
-    from .exosystem_node import ExosystemNode
-    from .plant_node import PlantNode
-    from .regulator_node import RegulatorNode
-
     extra = overrides or {}
     args = ['--ros-args', '--params-file', str(path)]
     lockstep = [Parameter('timing', value='lockstep')]

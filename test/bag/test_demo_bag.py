@@ -18,16 +18,16 @@ import subprocess
 import sys
 import time
 
-from lie_regulator_ros.bag.cli import main as cli_main
 from lie_regulator_ros.bag.loopbag import SCENARIO_KEY
-from lie_regulator_ros.bag.open_loop import replay_regulator
-from lie_regulator_ros.bag.plot import bag_metrics
-from lie_regulator_ros.bag.plot import plot_bag
 from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.bag.writer import BagWriter
 from lie_regulator_ros.config import load_scenario
 from lie_regulator_ros.nodes import demo
 from lie_regulator_ros.sim.closed_loop import simulate
+from lie_regulator_ros.tools.bag_cli import main as cli_main
+from lie_regulator_ros.tools.bag_plot import bag_metrics
+from lie_regulator_ros.tools.bag_plot import plot_bag
+from lie_regulator_ros.tools.open_loop import replay_regulator
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np

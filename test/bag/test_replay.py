@@ -2,16 +2,15 @@
 
 import argparse
 import threading
-import time
 
 from geometry_msgs.msg import Vector3Stamped
 from lie_regulator_ros.bag import qos as qos_mod
-from lie_regulator_ros.bag.cli import add_subcommands
-from lie_regulator_ros.bag.cli import main as cli_main
-from lie_regulator_ros.bag.replay import BagPlayer
-from lie_regulator_ros.bag.replay import replay
 from lie_regulator_ros.bag.writer import BagWriter
 from lie_regulator_ros.nodes.recorder_node import Recorder
+from lie_regulator_ros.tools.bag_cli import add_subcommands
+from lie_regulator_ros.tools.bag_cli import main as cli_main
+from lie_regulator_ros.tools.replay import BagPlayer
+from lie_regulator_ros.tools.replay import replay
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
@@ -32,7 +31,6 @@ class Sink:
     def __init__(self, node, topics):
         self.data = {t: [] for t in topics}
         self.clock = []
-        self.arrival = []
         # Best effort matches both reliable and best-effort replay publishers.
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
         for topic, msg_type in topics.items():
@@ -44,7 +42,6 @@ class Sink:
     def _make(self, topic):
         def callback(data):
             self.data[topic].append(data)
-            self.arrival.append(time.monotonic())
         return callback
 
     def count(self):
@@ -117,38 +114,66 @@ def test_record_then_replay_same_bytes(tmp_path, ros_context, executor, spin_unt
     assert sink.clock == sorted(sink.clock)
 
 
-def _play_duration(path, rate, ros_context, executor, spin_until):
-    sink_node = rclpy.create_node(f'sink_{int(rate * 10)}', context=ros_context)
+class FakeWall:
+    """A wall clock the test advances by hand (exact binary fractions of a second)."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_replay_rate_scales_the_bag_time(tmp_path, ros_context):
+    """At rate R a message is due once R x (wall time since the start) reaches its offset."""
+    _synthetic_bag(tmp_path / 'syn')  # 21 messages, 20 ms apart
+    offsets = [i * 20_000_000 for i in range(21)]
+    node = rclpy.create_node('player', context=ros_context)
+    try:
+        for rate in (1.0, 2.0, 0.5):
+            wall = FakeWall()
+            player = BagPlayer(node, tmp_path / 'syn', rate=rate, clock_frequency=0.0,
+                               wall_clock=wall)
+            counts, expected = [], []
+            for k in range(0, 129):
+                wall.now = k / 256                  # 3.90625 ms steps, 0.5 s in all
+                player.step()
+                counts.append(player.published)
+                bag_ns = k * 3_906_250 * rate       # exact: 1e9 / 256 = 3906250
+                expected.append(sum(1 for o in offsets if o <= bag_ns))
+            assert counts == expected, rate
+            assert player.bag_time() == T0 + int(0.5 * rate * 1e9)
+            assert player.done is (rate >= 1.0)     # 0.4 s of bag time in 0.5 s of wall
+            player.close()
+    finally:
+        node.destroy_node()
+
+
+def test_replay_delivers_bytes_and_clock_in_order(tmp_path, ros_context, executor,
+                                                  spin_until):
+    """At rate 2 a subscriber gets every recorded byte string, and /clock never goes back."""
+    payloads = _synthetic_bag(tmp_path / 'syn')
+    sink_node = rclpy.create_node('sink', context=ros_context)
     sink = Sink(sink_node, {f'{NS}/f': Float64})
-    node = rclpy.create_node(f'player_{int(rate * 10)}', context=ros_context)
-    player = BagPlayer(node, path, rate=rate, clock_frequency=0.0)
+    node = rclpy.create_node('player', context=ros_context)
+    player = BagPlayer(node, tmp_path / 'syn', rate=2.0, clock_frequency=0.0)
     executor.add_node(sink_node)
     executor.add_node(node)
+    last = T0 + 20 * 20_000_000
     try:
         assert player.wait_for_subscribers(5.0, executor=executor)
         player.start_timer(0.001)
         assert spin_until(executor, lambda: player.done and sink.count() == 21, timeout=5.0,
                           step=0.001)
-        last = T0 + 20 * 20_000_000
         assert spin_until(executor, lambda: sink.clock and sink.clock[-1] == last, timeout=1.0)
-        return sink.arrival[-1] - sink.arrival[0], sink
     finally:
         player.close()
-        executor.remove_node(node)
-        executor.remove_node(sink_node)
         node.destroy_node()
         sink_node.destroy_node()
-
-
-def test_replay_rate_scales_timing(tmp_path, ros_context, executor, spin_until):
-    payloads = _synthetic_bag(tmp_path / 'syn')  # 21 messages over 0.4 s of bag time
-    slow, sink1 = _play_duration(tmp_path / 'syn', 1.0, ros_context, executor, spin_until)
-    fast, sink2 = _play_duration(tmp_path / 'syn', 2.0, ros_context, executor, spin_until)
-    assert sink1.data[f'{NS}/f'] == payloads == sink2.data[f'{NS}/f']
-    # Loose bounds: exact timing is measured by the benchmarks, not asserted here.
-    assert 0.3 < slow < 0.8, slow
-    assert 0.35 < fast / slow < 0.75, (fast, slow)
-    assert sink2.clock[0] == T0 and len(sink2.clock) >= 21
+    assert sink.data[f'{NS}/f'] == payloads
+    # One /clock per batch of due messages, at the latest log time of the batch.
+    assert sink.clock == sorted(sink.clock)
+    assert set(sink.clock) <= {T0 + i * 20_000_000 for i in range(21)}
 
 
 def test_topic_filter_and_loop(tmp_path, ros_context, executor):

@@ -425,12 +425,12 @@ def test_check_element_specific_violations():
 @parametrize_groups
 def test_base_check_in_group(group):
     x = group.exp(np.full(group.tangent_dim, 0.1))
-    assert np.array_equal(base.check_in_group(x, group), x)
-    assert np.array_equal(base.check_in_group(x, group.name.lower(), name='Y'), x)
+    assert np.array_equal(lie.check_in_group(x, group), x)
+    assert np.array_equal(lie.check_in_group(x, group.name.lower(), name='Y'), x)
     with pytest.raises(ValueError, match=r'^Y: expected shape'):
-        base.check_in_group(np.eye(5), group, name='Y')
+        lie.check_in_group(np.eye(5), group, name='Y')
     with pytest.raises(ValueError, match='unknown Lie group'):
-        base.check_in_group(x, 'GL(3)')
+        lie.check_in_group(x, 'GL(3)')
 
 
 def test_base_shape_and_residual_helpers():

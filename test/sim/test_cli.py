@@ -24,15 +24,18 @@ def _no_ci(monkeypatch):
 
 
 def test_help_works_without_ros():
-    """--help lists the subcommands and needs neither rclpy nor the nodes."""
+    """--help lists the subcommands and needs neither rclpy nor the nodes nor the ROS tools."""
     code = ('import sys; from lie_regulator_ros.cli import main\n'
             'try:\n    main(["--help"])\nexcept SystemExit:\n    pass\n'
-            'print("ROS", "rclpy" in sys.modules, "lie_regulator_ros.nodes.demo" in sys.modules)')
+            'print("ROS", "rclpy" in sys.modules, "lie_regulator_ros.nodes.demo" in sys.modules,\n'
+            '      any(m.startswith("lie_regulator_ros.tools.") and m != '
+            '"lie_regulator_ros.tools.bag_cli" for m in sys.modules))')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          check=True, timeout=60).stdout
-    for name in ('simulate', 'compare', 'montecarlo', 'demo'):
+    for name in ('simulate', 'compare', 'montecarlo', 'demo', 'bag-info', 'replay',
+                 'bag-recover', 'plot', 'replay-regulator'):
         assert name in out
-    assert 'ROS False False' in out
+    assert 'ROS False False False' in out
     assert cli.main(['--help']) == 0
 
 
@@ -192,6 +195,14 @@ def test_montecarlo_weights_option(tmp_path):
     assert cli.main(['montecarlo', PAPER, '--n', '2', '--weights', '1,-1']) == 2
 
 
+def test_bag_storage_commands_run_from_the_top_level_command(tmp_path, capsys):
+    """bag-info and bag-recover are lie-regulator subcommands (exit 1: no such bag)."""
+    assert cli.main(['bag-info', str(tmp_path / 'missing')]) == 1
+    assert cli.main(['bag-recover', str(tmp_path / 'missing')]) == 1
+    err = capsys.readouterr().err
+    assert 'lie-regulator bag-info: error:' in err and 'lie-regulator bag-recover: error:' in err
+
+
 def test_demo_is_wired_lazily(monkeypatch):
     """`demo [CONFIG]` goes to nodes.demo.add_arguments/run with the paper default."""
     seen = {}
@@ -217,33 +228,71 @@ def test_demo_is_wired_lazily(monkeypatch):
     assert cli.main(['demo', '--help']) == 0
 
 
-def test_progress_bar_only_on_a_terminal(monkeypatch):
-    """The bar draws after its delay on a tty, never with CI set or off a tty."""
-    class Stream:
-        def __init__(self, tty):
-            self.text, self.tty = '', tty
+class _Stream:
+    """A text stream that says whether it is a terminal."""
 
-        def write(self, s):
-            self.text += s
+    def __init__(self, tty):
+        self.text, self.tty = '', tty
 
-        def flush(self):
-            pass
+    def write(self, s):
+        self.text += s
 
-        def isatty(self):
-            return self.tty
+    def flush(self):
+        pass
 
-    tty = Stream(True)
+    def isatty(self):
+        return self.tty
+
+
+def test_progress_bar_draws_with_tqdm_on_a_terminal(monkeypatch):
+    """On a terminal the tqdm bar shows the label and the fraction, and ends its line."""
+    tty = _Stream(True)
     monkeypatch.setattr(sys, 'stderr', tty)
-    bar = cli.ProgressBar('x', delay=0.0)
-    bar(0.5)
-    bar.close()
-    assert '50.0%' in tty.text and tty.text.endswith('\n')
-    monkeypatch.setenv('CI', 'true')
-    quiet = cli.ProgressBar('x', delay=0.0, stream=tty)
-    assert not quiet.enabled
-    monkeypatch.delenv('CI')
-    monkeypatch.setattr(sys, 'stderr', Stream(False))
-    assert not cli.ProgressBar('x', delay=0.0).enabled
+    with cli.ProgressBar('run', delay=0.0) as bar:
+        assert bar.enabled
+        bar(0.25)
+        bar(0.5)
+        bar(0.4)                                  # never backwards
+    assert 'run [' in tty.text and ' 50.0%' in tty.text and '\r' in tty.text
+    assert tty.text.endswith('\n') and ' 40.0%' not in tty.text
+    late = _Stream(True)
+    with cli.ProgressBar('run', delay=3600.0, stream=late) as bar:
+        bar(0.5)
+    assert bar.enabled and late.text == ''     # nothing before the delay
+
+
+@pytest.mark.parametrize('ci, tty, shown', [
+    (None, True, True), ('', True, True), ('0', True, True), ('false', True, True),
+    ('true', True, False), ('1', True, False), ('yes', True, False),
+    (None, False, False), ('true', False, False)])
+def test_progress_bar_is_off_in_ci_and_off_a_terminal(monkeypatch, ci, tty, shown):
+    """CI set (to anything but '', 0, false, no) or stderr not a terminal: nothing drawn."""
+    stream = _Stream(tty)
+    monkeypatch.setattr(sys, 'stderr', stream)
+    if ci is not None:
+        monkeypatch.setenv('CI', ci)
+    assert cli.progress_enabled() is shown
+    with cli.ProgressBar('run', delay=0.0) as bar:
+        bar(0.5)
+    assert bar.enabled is shown
+    assert (' 50.0%' in stream.text) is shown and (stream.text == '') is not shown
+
+
+def test_progress_bar_draws_on_a_terminal_that_reports_no_size(monkeypatch):
+    """A pseudo-terminal may report 0 x 0 (tqdm alone would draw nothing there)."""
+    class Pty(_Stream):
+        def fileno(self):
+            return 99
+
+    monkeypatch.setattr(cli.os, 'get_terminal_size', lambda fd: cli.os.terminal_size((0, 0)))
+    pty = Pty(True)
+    with cli.ProgressBar('run', delay=0.0, stream=pty) as bar:
+        bar(0.5)
+    assert ' 50.0%' in pty.text
+
+
+def test_progress_bar_off_on_a_stream_without_isatty():
+    assert cli.progress_enabled(object()) is False
 
 
 def test_plot_errors_zoom_and_undefined_metrics(tmp_path):

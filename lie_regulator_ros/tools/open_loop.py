@@ -12,7 +12,7 @@ graph: ``measurements/direction_<i>`` and ``imu``, plus ``reference/velocity`` a
 publishes (the command, ``regulator/internal_model``, ``regulator/metrics``,
 ``/diagnostics``). For every step stamp t_k of the bag with a complete input set, in stamp
 order, the feeder publishes ``/clock`` = t_k and the recorded input messages (raw CDR bytes,
-through :class:`~lie_regulator_ros.bag.replay.BagPlayer` publishers with the recorded
+through :class:`~lie_regulator_ros.tools.replay.BagPlayer` publishers with the recorded
 QoS), then spins until the regulator has published its outputs for t_k: lockstep, nothing
 queued or lost, as fast as the machine allows. The regulator does the message to array
 conversion and the :meth:`~lie_regulator_ros.control.regulator.SampledRegulator.step` call
@@ -24,9 +24,8 @@ With the run's own parameters every message is byte-identical (same CDR); with o
 gains the report gives how much the command changes (max and RMS of |delta command|).
 That is open loop: the measurements do not respond to the new commands, and the
 regulator's own state (the internal model delta) gets no feedback through the plant, so
-over a long horizon it can drift away (measured on the paper run with k_p = 3: the change
-is a few N m over the first seconds, 1e112 N m after 400 s); the report says from when the
-change exceeds the recorded command's peak.
+over a long horizon it can drift away (docs/bags.md shows how far); the report says from
+when the change exceeds the recorded command's peak.
 
 The replay context runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=OFF`` by default: its nodes
 (one DDS participant) match each other but no other process sees them, so replaying never
@@ -54,7 +53,21 @@ from lie_regulator_ros.bag.reader import BagMessage
 from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.bag.rostypes import import_message_type
 from lie_regulator_ros.bag.rostypes import type_hash_string
+from lie_regulator_ros.bag.writer import BagWriter
+from lie_regulator_ros.nodes.common import make_executor
+from lie_regulator_ros.nodes.common import NodeConfigError
+from lie_regulator_ros.nodes.common import vector3
+from lie_regulator_ros.nodes.demo import SignalStop
+from lie_regulator_ros.nodes.regulator_node import RegulatorNode
+from lie_regulator_ros.tools.replay import BagPlayer
 import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
 
 PathLike = Union[str, os.PathLike]
 NODE_NAME = 'lie_regulator_open_loop'
@@ -187,7 +200,6 @@ def _has_header(type_name: str) -> bool:
 
 
 def _command_vector(msg: Any) -> np.ndarray:
-    from lie_regulator_ros.nodes.common import vector3
     if hasattr(msg, 'wrench'):
         return vector3(msg.wrench.torque)
     if hasattr(msg, 'twist'):
@@ -196,7 +208,6 @@ def _command_vector(msg: Any) -> np.ndarray:
 
 
 def _ros_parameters(values: Mapping[str, Any]) -> list:
-    from rclpy.parameter import Parameter
     out = []
     for name, value in values.items():
         if isinstance(value, tuple):
@@ -209,7 +220,6 @@ class _Outputs:
     """Raw subscriptions on the regulator's outputs, collecting bytes per topic."""
 
     def __init__(self, node: Any, topics: Mapping[str, str]) -> None:
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.data: Dict[str, List[bytes]] = {t: [] for t in topics}
         self.classes = {t: import_message_type(type_name) for t, type_name in topics.items()}
@@ -259,15 +269,6 @@ def replay_regulator(bag: PathLike, params_file: Optional[PathLike] = None,
     :raises BagError: if the bag lacks what the regulator subscribes to.
     :raises ValueError: for an invalid params file or parameter.
     """
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.signals import SignalHandlerOptions
-    from lie_regulator_ros.bag.replay import BagPlayer
-    from lie_regulator_ros.nodes.common import make_executor
-    from lie_regulator_ros.nodes.common import NodeConfigError
-    from lie_regulator_ros.nodes.demo import SignalStop
-    from lie_regulator_ros.nodes.regulator_node import RegulatorNode
-
     say = progress or (lambda text: None)
     reader = BagReader(bag)
     topics = reader.topics
@@ -473,7 +474,6 @@ def _read_recorded(reader: BagReader, inputs: Sequence[str], outputs: Mapping[st
 def _sort_stamped(collected: _Outputs, stamped: Sequence[str],
                   regenerated: Dict[str, Dict[int, bytes]]) -> None:
     """Move newly received stamped outputs into {topic: {stamp: bytes}} (first one wins)."""
-    from rclpy.serialization import deserialize_message
     for topic in stamped:
         pending = collected.data[topic]
         if not pending:
@@ -527,7 +527,6 @@ def _compare(report: OpenLoopReport, recorded: _Recorded, steps: Sequence[int],
     cmd = report.command_topic
     if cmd is None or not recorded.stamped.get(cmd):
         return
-    from rclpy.serialization import deserialize_message
     type_name = next(iter(recorded.stamped[cmd].values())).type
     cls = import_message_type(type_name)
     both = sorted(s for s in recorded.stamped[cmd] if s in fed
@@ -554,7 +553,6 @@ def _write_bag(out: PathLike, feeder: Any, topics: Mapping[str, Any], inputs: Se
                regenerated_seq: Mapping[str, Mapping[int, bytes]], source: Any,
                values: Mapping[str, Any], bag: PathLike) -> Path:
     """Write the fed inputs and the regenerated outputs, at the source bag's log times."""
-    from lie_regulator_ros.bag.writer import BagWriter
     custom = scenario_custom_data(source.path, {'regulator': dict(values)} if values else None)
     custom['lie_regulator_ros.open_loop_source'] = str(Path(bag).resolve())
     writer = BagWriter(out, custom_data=custom)

@@ -27,6 +27,11 @@ from lie_regulator_ros.bag import qos as qos_mod
 from lie_regulator_ros.bag.reader import BagMessage
 from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.bag.rostypes import import_message_type
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 
 PathLike = Union[str, os.PathLike]
 CLOCK_TOPIC = '/clock'
@@ -83,8 +88,6 @@ class BagPlayer:
                 msg_cls, name, qos_mod.profile_to_rclpy(profile))
         self._clock_pub = None
         if self.publish_clock:
-            from rclpy.qos import QoSProfile, ReliabilityPolicy
-            from rosgraph_msgs.msg import Clock
             self._clock_msg = Clock()
             self._clock_pub = node.create_publisher(
                 Clock, CLOCK_TOPIC, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
@@ -265,7 +268,6 @@ class BagPlayer:
         Destroying a publisher drops what its subscribers have not received yet; call this
         before :meth:`close` when the last messages matter.  Returns True if all acked.
         """
-        from rclpy.duration import Duration
         deadline = self._wall() + timeout
         pubs = list(self.publishers.values()) + ([self._clock_pub] if self._clock_pub else [])
         for pub in pubs:
@@ -314,7 +316,6 @@ def replay(bag: PathLike, rate: float = 1.0, topics: Optional[List[str]] = None,
     :param timeout: wall-time bound in seconds (None: none).
     :param domain_id: ROS domain of a new context (default ``$ROS_DOMAIN_ID``).
     """
-    import rclpy
     own = context is None
     if own:
         context = rclpy.Context()

@@ -15,7 +15,7 @@ from the live ones:
 
 Time t = stamp - start_time (the simulator's time) with the scenario, else stamp - first
 stamp. The scenario is the one ``lie-regulator demo`` stores in the bag
-(:mod:`.loopbag`) unless ``--config`` names another. The figures are drawn by
+(:mod:`lie_regulator_ros.bag.loopbag`) unless ``--config`` names another. The figures are drawn by
 :func:`lie_regulator_ros.sim.plots.plot_errors`, the simulator's function (whole run and a
 zoom after 260 s); the same run gives the same curves as ``lie-regulator simulate
 --mode sampled`` (tested to 1e-9). Needs rclpy to deserialise the messages.
@@ -34,6 +34,8 @@ from lie_regulator_ros.bag.loopbag import find_topic
 from lie_regulator_ros.bag.loopbag import stamp_ns
 from lie_regulator_ros.bag.reader import BagError
 from lie_regulator_ros.bag.reader import BagReader
+from lie_regulator_ros.lie.so3 import quaternion_to_matrix
+from lie_regulator_ros.sim.plots import plot_errors
 import numpy as np
 
 PathLike = Union[str, os.PathLike]
@@ -64,7 +66,6 @@ class BagMetrics:
 
 
 def _quaternions(reader: BagReader, topic: str) -> Dict[int, np.ndarray]:
-    from lie_regulator_ros.nodes.common import quaternion_to_matrix
     out: Dict[int, np.ndarray] = {}
     for message in reader.messages([topic]):
         msg = decode(message)
@@ -184,7 +185,6 @@ def plot_bag(bag: PathLike, out_dir: Optional[PathLike] = None,
     :param out_dir: output directory (default: the directory that contains the bag).
     :returns: the PNG paths and the metrics drawn.
     """
-    from lie_regulator_ros.sim.plots import plot_errors
     data = bag_metrics(bag, config_path, namespace)
     bag_path = Path(bag)
     bag_dir = bag_path if bag_path.is_dir() else bag_path.parent
