@@ -46,7 +46,6 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from .. import config
-from ..lie.so3 import matrix_to_quaternion, quaternion_to_matrix  # noqa: F401 - re-exported
 
 LOCKSTEP = 'lockstep'
 REALTIME = 'realtime'

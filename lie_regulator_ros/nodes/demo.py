@@ -50,7 +50,7 @@ from .common import lockstep_qos
 from .common import make_executor
 from .common import MessageInfoCallback
 from .common import NodeConfigError
-from .common import quaternion_to_matrix
+from ..lie.so3 import quaternion_to_matrix
 from .common import spin_until
 from .common import StepClock
 from .common import vector3

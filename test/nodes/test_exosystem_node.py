@@ -20,7 +20,7 @@ from lie_regulator_ros.config import load_scenario
 from lie_regulator_ros.nodes.common import direction_topic
 from lie_regulator_ros.nodes.common import lockstep_qos
 from lie_regulator_ros.nodes.common import ns_to_stamp
-from lie_regulator_ros.nodes.common import quaternion_to_matrix
+from lie_regulator_ros.lie.so3 import quaternion_to_matrix
 from lie_regulator_ros.nodes.common import stamp_to_ns
 from lie_regulator_ros.nodes.exosystem_node import ExosystemNode
 from lie_regulator_ros.sim.components import ReferenceGenerator

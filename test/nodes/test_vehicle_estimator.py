@@ -47,7 +47,7 @@ from lie_regulator_ros.nodes import cdr
 from lie_regulator_ros.nodes.common import direction_topic
 from lie_regulator_ros.nodes.common import lockstep_qos
 from lie_regulator_ros.nodes.common import ns_to_stamp
-from lie_regulator_ros.nodes.common import quaternion_to_matrix
+from lie_regulator_ros.lie.so3 import quaternion_to_matrix
 from lie_regulator_ros.nodes.common import spin_until
 from lie_regulator_ros.nodes.common import stamp_to_ns
 from lie_regulator_ros.nodes.common import vector3
