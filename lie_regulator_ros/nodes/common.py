@@ -431,6 +431,63 @@ def parameter_help(sections: Sequence[str]) -> str:
     return '\n'.join(lines)
 
 
+class SignalStop:
+    """
+    SIGINT/SIGTERM set :attr:`signum` instead of raising inside a callback (a context manager).
+
+    Installed only in the main thread (signal handlers cannot be set elsewhere); the loop
+    checks the flag between two spins, so the last step completes and the bag is closed.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        """Start with no signal received."""
+        self.signum: Optional[int] = None
+        self._previous: dict[int, Any] = {}
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.signum = signum
+
+    def __enter__(self) -> 'SignalStop':
+        """Install the handlers (main thread only)."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Restore the previous handlers."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+    def is_set(self) -> bool:
+        """Return whether SIGINT or SIGTERM has come."""
+        return self.signum is not None
+
+
+def close(executor: Optional[Executor], nodes: Sequence[Node], context: Context,
+          say: Optional[Callable[[str], None]] = None) -> None:
+    """
+    Shut a process's ROS side down: the executor, then the nodes (last first), the context.
+
+    Each stage runs even if an earlier one was skipped (executor None); a node that failed
+    in its constructor is not in `nodes`.  say(stage), if given, reports each stage done
+    ('executor shut down', 'nodes destroyed', 'context shut down'), so that a shutdown
+    that hangs shows where.
+    """
+    report = say or (lambda stage: None)
+    if executor is not None:
+        executor.shutdown(timeout_sec=1.0)
+        report('executor shut down')
+    for node in reversed(list(nodes)):
+        node.destroy_node()
+    report('nodes destroyed')
+    rclpy.try_shutdown(context=context)
+    report('context shut down')
+
+
 def run_node(prog: str, description: str, section: Union[str, Sequence[str]],
              factory: Callable[[Context], Union[Node, Sequence[Node]]],
              args: Optional[Sequence[str]] = None) -> int:
@@ -455,40 +512,29 @@ def run_node(prog: str, description: str, section: Union[str, Sequence[str]],
                         help=f'rclpy executor (default {DEFAULT_EXECUTOR})')
     options = parser.parse_args(argv[:ros_start])
 
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: Any) -> None:
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     context = Context()
     nodes: list[Node] = []
     executor = None
-    try:
-        rclpy.init(args=[prog] + argv[ros_start:], context=context,
-                   signal_handler_options=SignalHandlerOptions.NO)
+    with SignalStop() as stop:
         try:
-            made = factory(context)
-        except NodeConfigError as err:
-            print(f'{prog}: error: {err}', file=sys.stderr)
-            return 2
-        nodes = [made] if isinstance(made, Node) else list(made)
-        executor = make_executor(context, options.executor)
-        for node in nodes:
-            executor.add_node(node)
-        spin_until(executor, lambda: stop.is_set() or not context.ok())
-        # Stages on stderr, so that a shutdown that hangs shows where.
-        print(f'{prog}: stopping', file=sys.stderr, flush=True)
-        return 0
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-            print(f'{prog}: executor shut down', file=sys.stderr, flush=True)
-        for node in reversed(nodes):
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            rclpy.init(args=[prog] + argv[ros_start:], context=context,
+                       signal_handler_options=SignalHandlerOptions.NO)
+            try:
+                made = factory(context)
+            except NodeConfigError as err:
+                print(f'{prog}: error: {err}', file=sys.stderr)
+                return 2
+            nodes = [made] if isinstance(made, Node) else list(made)
+            executor = make_executor(context, options.executor)
+            for node in nodes:
+                executor.add_node(node)
+            spin_until(executor, lambda: stop.is_set() or not context.ok())
+            # Stages on stderr, so that a shutdown that hangs shows where.
+            print(f'{prog}: stopping', file=sys.stderr, flush=True)
+            return 0
+        finally:
+            close(executor, nodes, context,
+                  lambda stage: print(f'{prog}: {stage}', file=sys.stderr, flush=True))
 
 
 # ------------------------------------------------------------------------------- base node

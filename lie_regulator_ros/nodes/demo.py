@@ -19,6 +19,7 @@ and close the bag properly (exit code 130 or 143).
 
 import argparse
 import datetime
+import inspect
 import os
 from pathlib import Path
 import signal
@@ -44,13 +45,15 @@ from std_msgs.msg import Float64MultiArray
 from .. import config
 from ..bag.loopbag import scenario_custom_data
 from ..scenario_files import default_demo_config
+from ..lie.so3 import quaternion_to_matrix
+from .common import close
 from .common import direction_topic
 from .common import EXECUTORS
 from .common import lockstep_qos
 from .common import make_executor
 from .common import MessageInfoCallback
 from .common import NodeConfigError
-from ..lie.so3 import quaternion_to_matrix
+from .common import SignalStop
 from .common import spin_until
 from .common import StepClock
 from .common import vector3
@@ -62,38 +65,6 @@ from .regulator_node import RegulatorNode
 
 DEFAULT_EXECUTOR = 'events'
 _IGNORED_TOPICS = ('/rosout', '/parameter_events')
-
-
-class SignalStop:
-    """
-    SIGINT/SIGTERM set :attr:`signum` instead of raising inside a callback (a context manager).
-
-    Installed only in the main thread (signal handlers cannot be set elsewhere); the loop
-    checks the flag between two spins, so the last step completes and the bag is closed.
-    """
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self) -> None:
-        """Start with no signal received."""
-        self.signum: Optional[int] = None
-        self._previous: dict[int, Any] = {}
-
-    def _on_signal(self, signum: int, _frame: Any) -> None:
-        self.signum = signum
-
-    def __enter__(self) -> 'SignalStop':
-        """Install the handlers (main thread only)."""
-        if threading.current_thread() is threading.main_thread():
-            for sig in self.SIGNALS:
-                self._previous[sig] = signal.signal(sig, self._on_signal)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        """Restore the previous handlers."""
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-        self._previous.clear()
 
 
 class LoopMonitor(Node):
@@ -452,17 +423,14 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
             'published': sorted(published),
         }
     finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        for node in reversed(nodes):
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        close(executor, nodes, context)
 
 
 def message_info_compat(node: Node) -> None:
     """Make `node`'s with-message-info subscriptions (now and later) work on any executor."""
     def wrap(sub: Subscription) -> Subscription:
-        if sub._callback_type is Subscription.CallbackType.WithMessageInfo \
+        # (msg, info) callbacks: two parameters, as rclpy tells the callback types apart
+        if len(inspect.signature(sub.callback).parameters) == 2 \
                 and not isinstance(sub.callback, MessageInfoCallback):
             sub.callback = MessageInfoCallback(sub.callback)
         return sub

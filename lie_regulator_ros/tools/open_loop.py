@@ -57,7 +57,7 @@ from lie_regulator_ros.bag.writer import BagWriter
 from lie_regulator_ros.nodes.common import make_executor
 from lie_regulator_ros.nodes.common import NodeConfigError
 from lie_regulator_ros.nodes.common import vector3
-from lie_regulator_ros.nodes.demo import SignalStop
+from lie_regulator_ros.nodes.common import SignalStop
 from lie_regulator_ros.nodes.regulator_node import RegulatorNode
 from lie_regulator_ros.tools.replay import BagPlayer
 import numpy as np
