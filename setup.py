@@ -1,25 +1,9 @@
 from glob import glob
-import sys
 
-from setuptools import Extension
 from setuptools import find_packages
 from setuptools import setup
 
 package_name = 'lie_regulator_ros'
-
-
-def native_extensions():
-    """
-    Return the optional compiled extension; it has a pure-Python fallback.
-
-    bag/_mcap_native.c: the bag writer's MCAP record queue and publisher tap (CPython API).
-    The numeric kernels are compiled by numba at run time (lie/jit.py), not here.
-    optional=True: without a working compiler the package installs without it.
-    """
-    args = [] if sys.platform == 'win32' else ['-ffp-contract=off']
-    return [Extension(package_name + '.bag._mcap_native',
-                      sources=[package_name + '/bag/_mcap_native.c'],
-                      extra_compile_args=args, optional=True)]
 
 
 # The single list of executables; test/test_colcon_layout.py reads it from this file.
@@ -37,7 +21,6 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
-    ext_modules=native_extensions(),
     data_files=[
         ('share/ament_index/resource_index/packages',
             ['resource/' + package_name]),

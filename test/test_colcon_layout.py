@@ -13,7 +13,7 @@ import pytest
 PACKAGE = 'lie_regulator_ros'
 REPO = Path(__file__).resolve().parents[1]
 # Not copied into the build workspace: outputs, caches and the venv.
-# In-place builds of the native kernel (*.so) too: colcon must compile its own.
+# Compiled leftovers (*.so, *.pyd) too: the install must not depend on them.
 IGNORED = ('.git', '.venv', 'build', 'install', 'log', 'runs', '__pycache__',
            '.pytest_cache', '.hypothesis', '*.egg-info', '*.so', '*.pyd')
 
@@ -155,26 +155,3 @@ def test_entry_points_match_setup_py(colcon_install):
         tuple(part.strip() for part in line.split('=', 1))
         for line in section.splitlines() if line.strip())
     assert installed == console_scripts()
-
-
-@pytest.mark.parametrize('subpackage, module, probe', [
-    ('bag', '_mcap_native', 'from lie_regulator_ros.bag import writer as k; '
-     "m = k._mcap_native; print('native' if m else 'python', m.__file__ if m else '-')"),
-])
-def test_native_kernel_built_and_used(colcon_install, ros_domain_id, subpackage, module,
-                                      probe):
-    """The colcon build compiles the optional C kernels, and the installed package runs them."""
-    site = _site_packages(colcon_install)
-    built = sorted((site / PACKAGE / subpackage).glob(module + '*'))
-    cc = (sysconfig.get_config_var('CC') or 'cc').split()[0]
-    if not built and shutil.which(cc) is None and not os.environ.get('CI'):
-        pytest.skip('no C compiler (%s): the package installs without the native kernel' % cc)
-    assert built, f'colcon did not build lie_regulator_ros/{subpackage}/{module}'
-    env = _ros_env(colcon_install, ros_domain_id)
-    env.pop('LIE_REGULATOR_NATIVE', None)
-    out = subprocess.run([sys.executable, '-c', probe], env=env, cwd=colcon_install,
-                         stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    backend, path = out.stdout.split()
-    assert backend == 'native', out.stdout
-    assert Path(path).resolve().is_relative_to(site.resolve()), path

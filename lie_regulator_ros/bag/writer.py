@@ -13,298 +13,344 @@ ROS-free (pure Python + ``mcap``). The MCAP file is what rosbag2 Jazzy's
 * a metadata record ``rosbag2`` with ``serialized_metadata`` written at open and again at
   close (``SequentialWriter::open``/``close`` call ``update_metadata`` both times);
 * chunked and compressed (zstd by default, at level 1 as rosbag2's MCAP storage compresses:
-  mcap C++ ``CompressionLevel::Default``; mcap-python's writer has its zstd level fixed at
-  3, which costs 1.9x the CPU for the same ratio on the loop's messages: see
-  :class:`_LevelledMcapWriter`), message/chunk/metadata indexes and a summary at close.
+  mcap C++ ``CompressionLevel::Default``), message/chunk/metadata indexes, statistics and
+  summary offsets at close.
 
-Per message, :class:`_ChunkAppender` packs the Message record header and queues the
-record; queued records go into mcap's open chunk in one write, with the chunk index and
-statistics kept as ``Writer.add_message`` keeps them (that call costs about 15 Python calls
-per message, the recorder's largest cost); the file is byte-identical to one written
-through ``add_message`` (test/bag/test_writer.py).  It uses the internals of mcap 1.6 (pinned in
-requirements.txt) and is checked when the writer opens: with another mcap layout the
-writer uses ``add_message``.
+The file is laid out by :class:`McapFile`, built on mcap's public record classes
+(``mcap.records``, serialised through ``mcap.data_stream.RecordBuilder``): the records, their
+order and their offsets are those of ``mcap.writer.Writer`` with the options used here, so
+that at zstd level 3 (mcap-python's fixed level) the file is mcap's byte for byte
+(test/bag/test_writer.py).  It exists because ``mcap.writer.Writer`` has no zstd level to
+choose and builds a ``Message`` object and about 15 Python calls per message, the recorder's
+largest cost.  Here a message is queued as one tuple (:meth:`BagWriter.tap` is the
+recorder's per-message path: the publish call, the clock, the queue) and the queue is packed
+into the open chunk every :data:`BATCH_MESSAGES` messages, one Message record (the MCAP
+spec's layout) and one index entry each.
 
 Crash safety: a chunk is closed and written to the OS (no fsync) when it exceeds
-``chunk_size`` bytes or when ``flush_period`` seconds have passed since the last flush, so
-after ``kill -9`` every message older than about ``flush_period`` is in the file;
-:func:`lie_regulator_ros.bag.recover.recover_bag` rebuilds the summary and ``metadata.yaml``.
+``chunk_size`` bytes or when ``flush_period`` seconds have passed since the last flush
+(checked every :data:`BATCH_MESSAGES` messages and by :meth:`BagWriter.maybe_flush`, which
+the recorder calls from a timer), so after ``kill -9`` every message older than about
+``flush_period`` is in the file; :func:`lie_regulator_ros.bag.recover.recover_bag` rebuilds
+the summary and ``metadata.yaml``.
 """
 
+from array import array
 from importlib import metadata as importlib_metadata
-import io
 import os
 from pathlib import Path
 import struct
+import sys
 import threading
 import time
 import zlib
-from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Union
+from typing import Any, BinaryIO, Callable, Dict, List, Mapping, Optional, Sequence, Union
 
 from lie_regulator_ros.bag import qos as qos_mod
 from lie_regulator_ros.bag.metadata import BagMetadata
 from lie_regulator_ros.bag.metadata import FileInfo
-from lie_regulator_ros.bag.metadata import MAX_TIME_NS
 from lie_regulator_ros.bag.metadata import METADATA_FILENAME
 from lie_regulator_ros.bag.metadata import ros_distro_from_env
 from lie_regulator_ros.bag.metadata import TopicInfo
 from lie_regulator_ros.bag.metadata import write_metadata_file
 from lie_regulator_ros.bag.msgdefs import get_message_definition
 from lie_regulator_ros.bag.msgdefs import MessageDefinition
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
+from mcap.records import Channel
 from mcap.records import Chunk
 from mcap.records import ChunkIndex
-from mcap.records import MessageIndex
-from mcap.writer import CompressionType
-from mcap.writer import IndexType
-from mcap.writer import Writer as McapWriter
+from mcap.records import DataEnd
+from mcap.records import Footer
+from mcap.records import Header
+from mcap.records import McapRecord
+from mcap.records import Metadata
+from mcap.records import MetadataIndex
+from mcap.records import Schema
+from mcap.records import Statistics
+from mcap.records import SummaryOffset
 import zstandard
 
+try:        # lz4 chunks only (compression 'lz4'); requirements.txt pins it
+    import lz4.frame as lz4_frame
+except ImportError:
+    lz4_frame = None
+
 PROFILE = 'ros2'
-COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
-                'none': CompressionType.NONE}
+#: compression name -> the Chunk record's ``compression`` string.
+COMPRESSIONS = {'zstd': 'zstd', 'lz4': 'lz4', 'none': ''}
 MIN_CHUNK_SIZE = 1024
 #: zstd level of the chunks: 1 as rosbag2 (mcap C++ ``CompressionLevel::Default``).
 DEFAULT_ZSTD_LEVEL = 1
 ZSTD_LEVELS = (1, 22)
 #: mcap-python's own level (``zstandard.compress``): the file is then mcap's, byte for byte.
 MCAP_PYTHON_ZSTD_LEVEL = 3
-#: Messages between two reads of the flush clock in :meth:`BagWriter.write`.
-FLUSH_CHECK_EVERY = 32
+#: Queued messages after which the writer packs them into the chunk and reads the flush clock.
+BATCH_MESSAGES = 256
 MAX_CHUNK_SIZE = 64 * 1024 * 1024
 PathLike = Union[str, os.PathLike]
-try:        # the compiled record queue (setup.py; LIE_REGULATOR_NATIVE=0 disables it)
-    if os.environ.get('LIE_REGULATOR_NATIVE', '1') == '0':
-        raise ImportError('LIE_REGULATOR_NATIVE=0')
-    from lie_regulator_ros.bag import _mcap_native
-except ImportError:
-    _mcap_native = None
+#: The MCAP spec's magic, at the start and at the end of a file.
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+_UINT32_MAX, _UINT64_MAX = 2**32 - 1, 2**64 - 1
 #: MCAP Message record header: opcode 0x05, record length, channel_id, sequence, log_time,
-#: publish_time (the spec's field order, little-endian).
+#: publish_time (the spec's field order, little-endian), then the data.
 _MESSAGE_HEADER = struct.Struct('<BQHIQQ')
-_MESSAGE_OPCODE = 0x05
 _MESSAGE_FIXED = 22          # bytes of the record after its length field, without the data
+_FOOTER_START = struct.Struct('<BQQQ')  # the Footer's fields covered by the summary CRC
 
 
-class _LevelledMcapWriter(McapWriter):
+def _serialise(*records: McapRecord) -> bytes:
+    """Return the bytes of MCAP records (their public ``write`` into a RecordBuilder)."""
+    builder = RecordBuilder()
+    for record in records:
+        record.write(builder)
+    return builder.end()
+
+
+class McapFile:
     """
-    mcap's ``Writer`` with the zstd level of its chunks chosen (mcap 1.6 fixes it at 3).
+    A chunked MCAP file written with mcap's public record classes.
 
-    ``Writer.__finalize_chunk`` (called by mcap wherever a chunk is closed: full, flush,
-    finish) is replaced by mcap 1.6's own code with one change, the zstd call; at level 3
-    the file is byte-identical to mcap's (test/bag/test_writer.py).  :meth:`usable` says
-    whether mcap's internals are the expected ones; otherwise the plain ``Writer`` is used.
-    """
-
-    _INTERNALS = ('chunk_builder', 'statistics', 'compression', 'enable_crcs', 'stream',
-                  'record_builder', 'index_types', 'chunk_indices')
-
-    def __init__(self, *args: Any, zstd_level: int, **kwargs: Any) -> None:
-        """Create the mcap writer (mcap's arguments) compressing zstd chunks at zstd_level."""
-        super().__init__(*args, **kwargs)
-        self.zstd_level = zstd_level
-        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
-
-    def usable(self) -> bool:
-        """Return True if mcap's private attributes and methods this class uses exist."""
-        return (all(hasattr(self, f'_Writer__{name}') for name in self._INTERNALS)
-                and callable(getattr(McapWriter, '_Writer__finalize_chunk', None))
-                and callable(getattr(self, '_Writer__flush', None)))
-
-    def _Writer__finalize_chunk(self) -> None:  # noqa: N802 - mcap's name-mangled method
-        builder = self._Writer__chunk_builder
-        if not builder or builder.num_messages == 0:
-            return
-        self._Writer__statistics.chunk_count += 1
-        chunk_data = builder.end()
-        if self._Writer__compression == CompressionType.ZSTD:
-            compression, compressed = 'zstd', self._zstd.compress(chunk_data)
-        elif self._Writer__compression == CompressionType.LZ4:
-            import lz4.frame
-            compression, compressed = 'lz4', lz4.frame.compress(chunk_data)
-        else:
-            compression, compressed = '', chunk_data
-        chunk = Chunk(compression=compression, data=compressed,
-                      message_start_time=builder.message_start_time,
-                      message_end_time=builder.message_end_time,
-                      uncompressed_crc=(zlib.crc32(chunk_data)
-                                        if self._Writer__enable_crcs else 0),
-                      uncompressed_size=len(chunk_data))
-        records, stream = self._Writer__record_builder, self._Writer__stream
-        self._Writer__flush()
-        chunk_start_offset = stream.tell()
-        chunk.write(records)
-        index = ChunkIndex(message_start_time=chunk.message_start_time,
-                           message_end_time=chunk.message_end_time,
-                           chunk_start_offset=chunk_start_offset, chunk_length=records.count,
-                           message_index_offsets={}, message_index_length=0,
-                           compression=chunk.compression, compressed_size=len(compressed),
-                           uncompressed_size=chunk.uncompressed_size)
-        self._Writer__flush()
-        message_index_start_offset = stream.tell()
-        if self._Writer__index_types & IndexType.MESSAGE:
-            for channel_id, message_index in builder.message_indices.items():
-                index.message_index_offsets[channel_id] = (message_index_start_offset
-                                                           + records.count)
-                message_index.write(records)
-        index.message_index_length = records.count
-        self._Writer__flush()
-        self._Writer__chunk_indices.append(index)
-        builder.reset()
-
-
-class _PyRecordQueue:
-    """
-    The queue of MCAP Message records in Python (reference of ``_mcap_native.RecordQueue``).
-
-    ``append(channel_id, log_time, data, publish_time, sequence)`` returns True when the
-    chunk (base + queued bytes) exceeds chunk_size; ``take()`` returns (records, {channel:
-    packed (log_time, offset) uint64 pairs}, count, min log_time, max log_time, {channel:
-    count}) and empties the queue; ``base`` is the chunk offset of the queued records.
+    The calls mirror ``mcap.writer.Writer`` (``start``, ``register_schema``,
+    ``register_channel``, ``add_message``, ``add_metadata``, ``flush``, ``finish``) with
+    ``index_types=ALL``, chunking, repeated schemas and channels, statistics, summary
+    offsets and chunk CRCs, and the file is the same record for record.  The differences
+    are the zstd level (`zstd_level`) and the message path: :meth:`add_message` only
+    appends to :attr:`pending` and :meth:`sync` packs the pending messages into the open
+    chunk (Message records without record objects, index entries in packed arrays); every
+    other call syncs first.  A chunk is closed after the message that makes its records
+    exceed `chunk_size` bytes, by :meth:`flush` and by :meth:`finish`.  Appending to
+    :attr:`pending` is safe from any thread (``list.append`` is atomic); every other call
+    needs the owner's lock.
     """
 
-    def __init__(self, chunk_size: int) -> None:
+    def __init__(self, stream: BinaryIO, chunk_size: int, compression: str = 'zstd',
+                 zstd_level: int = DEFAULT_ZSTD_LEVEL) -> None:
+        """Write to `stream` (binary, positioned at 0) chunks of `chunk_size` bytes."""
+        if compression not in COMPRESSIONS:
+            raise ValueError(f'compression must be one of {sorted(COMPRESSIONS)}, '
+                             f'got {compression!r}')
+        if compression == 'lz4' and lz4_frame is None:
+            raise ValueError("compression 'lz4' needs the lz4 package")
         self.chunk_size = chunk_size
-        self.base = 0
-        self._parts: list = []
-        self._entries: list = []        # (channel_id, log_time, offset in the queue)
-        self._len = 0
+        self.compression = COMPRESSIONS[compression]
+        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
+        self._stream = stream
+        self._pos = 0
+        #: Messages added and not packed yet: (channel_id, log_time, publish_time, sequence,
+        #: data) tuples, packed into the chunk by :meth:`sync`.
+        self.pending: List[tuple] = []
+        self._chunk = bytearray()                # the open chunk's records
+        # channel -> its message index entries in the open chunk: log_time, offset, ...
+        self._entries: Dict[int, array] = {}
+        self._order: List[int] = []              # channels in the open chunk, first seen first
+        self.schemas: Dict[int, Schema] = {}
+        self.channels: Dict[int, Channel] = {}
+        self._chunk_indexes: List[ChunkIndex] = []
+        self._metadata_indexes: List[MetadataIndex] = []
+        self._counts: Dict[int, int] = {}        # channel -> messages in closed chunks
+        self._closed_messages = 0
+        self._start_time = 0
+        self._end_time = 0
+        self._chunk_count = 0
+        self._metadata_count = 0
 
-    @property
-    def pending(self) -> int:
-        """Return the number of queued messages."""
-        return len(self._entries)
+    # -- output ---------------------------------------------------------------------------
+    def _write(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._pos += len(data)
 
-    def append(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
-               sequence: int) -> bool:
-        """Queue one record; return True if the chunk is full."""
-        size = len(data)
-        self._parts += (_MESSAGE_HEADER.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + size,
-                                             channel_id, sequence, log_time, publish_time),
-                        data)
-        self._entries.append((channel_id, log_time, self._len))
-        self._len += _MESSAGE_FIXED + 9 + size
-        return self.base + self._len > self.chunk_size
+    def start(self, profile: str, library: str) -> None:
+        """Write the magic and the Header record."""
+        self._write(MCAP_MAGIC)
+        self._write(_serialise(Header(profile=profile, library=library)))
 
-    def take(self) -> tuple:
-        """Return and remove the queued records with their index (see the class)."""
-        entries, base = self._entries, self.base
-        runs: Dict[int, list] = {}
-        for channel_id, log_time, offset in entries:
-            runs.setdefault(channel_id, []).extend((log_time, base + offset))
-        times = [e[1] for e in entries]
-        out = (b''.join(self._parts),
-               {c: struct.pack(f'<{len(r)}Q', *r) for c, r in runs.items()}, len(entries),
-               min(times, default=0), max(times, default=0),
-               {c: len(r) // 2 for c, r in runs.items()})
-        self.base += self._len
-        self._parts, self._entries, self._len = [], [], 0
-        return out
-
-
-class _PackedMessageIndex(MessageIndex):
-    """A MessageIndex whose entries are kept packed (uint64 log_time, offset pairs)."""
-
-    def write(self, stream: Any) -> None:
-        """Write the record as MessageIndex.write does, from the packed entries."""
-        stream.start_record(Opcode.MESSAGE_INDEX)
-        stream.write2(self.channel_id)
-        stream.write4(len(self.packed))
-        stream.write(bytes(self.packed))
-        stream.finish_record()
-
-
-class _ChunkAppender:
-    """
-    Append Message records to an mcap ``Writer``'s open chunk without ``add_message``.
-
-    Messages go into a record queue (compiled ``_mcap_native.RecordQueue`` or
-    :class:`_PyRecordQueue`); :meth:`sync` hands the queued records to mcap's chunk in one
-    write and does what ``Writer.add_message`` and ``ChunkBuilder.add_message`` of mcap 1.6
-    do per message (message index entries (log_time, offset), the chunk's and the file's
-    start and end times, the counts).  The owner calls :meth:`sync` before and
-    :meth:`rebase` after any other call on the mcap writer; a chunk that exceeds
-    chunk_size is synced and finalised by the writer's own code at the same message as
-    ``add_message`` would, so the file is the same byte for byte.  :meth:`attach` returns
-    None when the writer's internals are not the expected ones.
-    """
-
-    def __init__(self, writer: McapWriter, chunk_size: int, native: bool) -> None:
-        self._builder = writer._Writer__chunk_builder
-        self._stats = writer._Writer__statistics
-        self._finalize = writer._Writer__maybe_finalize_chunk
-        queue_type = _mcap_native.RecordQueue if native else _PyRecordQueue
-        self.queue = queue_type(chunk_size)
-        self.native = native
-
-    @classmethod
-    def attach(cls, writer: McapWriter, chunk_size: int,
-               native: bool = True) -> Optional['_ChunkAppender']:
-        """Return an appender for `writer`, or None if mcap's internals differ."""
-        try:
-            appender = cls(writer, chunk_size, native and _mcap_native is not None)
-            builder, stats = appender._builder, appender._stats
-            ok = (callable(appender._finalize)
-                  and isinstance(builder.record_writer._buffer, io.BytesIO)
-                  and isinstance(builder.message_indices, dict)
-                  and all(isinstance(getattr(builder, name), int) for name in (
-                      'num_messages', 'message_start_time', 'message_end_time'))
-                  and all(isinstance(getattr(stats, name), int) for name in (
-                      'message_count', 'message_start_time', 'message_end_time'))
-                  and isinstance(stats.channel_message_counts, dict))
-        except AttributeError:
-            return None
-        if not ok:
-            return None
-        appender.rebase()
-        return appender
-
-    def append(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
-               sequence: int) -> None:
-        """Append one message (as ``Writer.add_message(channel_id, log_time, ...)``)."""
-        if self.queue.append(channel_id, log_time, data, publish_time, sequence):
-            self.chunk_full()
-
-    def chunk_full(self) -> None:
-        """Hand the queue to mcap and finalise the chunk (it exceeds chunk_size)."""
+    def _add_to_chunk(self, record: McapRecord) -> None:
         self.sync()
-        self._finalize()
-        self.rebase()
+        self._chunk += _serialise(record)
+        if len(self._chunk) > self.chunk_size:
+            self._close_chunk()
 
-    def rebase(self) -> None:
-        """Take the chunk's current size as the offset of the next queued record."""
-        self.queue.base = self._builder.record_writer._buffer.tell()
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Add a Schema record (in the open chunk and in the summary); return its id."""
+        schema = Schema(id=len(self.schemas) + 1, data=data, encoding=encoding, name=name)
+        self.schemas[schema.id] = schema
+        self._add_to_chunk(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: Mapping[str, str]) -> int:
+        """Add a Channel record (in the open chunk and in the summary); return its id."""
+        channel = Channel(id=len(self.channels) + 1, topic=topic,
+                          message_encoding=message_encoding, metadata=dict(metadata),
+                          schema_id=schema_id)
+        self.channels[channel.id] = channel
+        self._entries[channel.id] = array('Q')
+        self._add_to_chunk(channel)
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        """
+        Add one message (``Writer.add_message``'s arguments) to :attr:`pending`.
+
+        `channel_id` must be registered, the times uint64 ns, `sequence` uint32 and `data`
+        bytes (:meth:`BagWriter.write` checks them): :meth:`sync` raises for a bad one.
+        """
+        self.pending.append((channel_id, log_time, publish_time, sequence, data))
 
     def sync(self) -> None:
-        """Move the queued records into mcap's chunk, with their index and statistics."""
-        if not self.queue.pending:
+        """
+        Pack the pending messages into the open chunk, in the order they were added.
+
+        Each becomes a Message record with its (log time, offset) index entry; the chunk is
+        closed after the message that makes it exceed chunk_size, as mcap's writer does.
+        Messages appended to :attr:`pending` meanwhile (another thread) stay pending.
+        """
+        pending = self.pending
+        n = len(pending)
+        if not n:
             return
-        records, runs, n, low, high, counts = self.queue.take()
-        builder, stats = self._builder, self._stats
-        builder.record_writer._buffer.write(records)
-        indices, totals = builder.message_indices, stats.channel_message_counts
-        for channel_id, run in runs.items():
-            entry = indices.get(channel_id)
-            if not isinstance(entry, _PackedMessageIndex):
-                entry = indices[channel_id] = _PackedMessageIndex(channel_id=channel_id,
-                                                                  records=[])
-                entry.packed = bytearray()
-            entry.packed += run
-            totals[channel_id] += counts[channel_id]
-        _add_messages(builder, 'num_messages', n, low, high)
-        _add_messages(stats, 'message_count', n, low, high)
+        batch = pending[:n]
+        del pending[:n]
+        chunk, entries, order, limit = self._chunk, self._entries, self._order, self.chunk_size
+        pack, fixed = _MESSAGE_HEADER.pack, _MESSAGE_FIXED
+        for channel_id, log_time, publish_time, sequence, data in batch:
+            entry = entries[channel_id]
+            if not entry:
+                order.append(channel_id)
+            entry.append(log_time)
+            entry.append(len(chunk))
+            chunk += pack(0x05, fixed + len(data), channel_id, sequence, log_time, publish_time)
+            chunk += data
+            if len(chunk) > limit:
+                self._close_chunk()
 
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Write a Metadata record (outside the chunks) and index it."""
+        self.sync()
+        record = _serialise(Metadata(name=name, metadata=dict(data)))
+        self._metadata_indexes.append(MetadataIndex(offset=self._pos, length=len(record),
+                                                    name=name))
+        self._metadata_count += 1
+        self._write(record)
 
-def _add_messages(record: Any, count: str, n: int, low: int, high: int) -> None:
-    """Count n messages with log times in [low, high] in a chunk builder or statistics."""
-    first = getattr(record, count) == 0
-    record.message_start_time = low if first else min(record.message_start_time, low)
-    record.message_end_time = max(record.message_end_time, high)
-    setattr(record, count, getattr(record, count) + n)
+    def _compress(self, data: bytes) -> bytes:
+        if self.compression == 'zstd':
+            return self._zstd.compress(data)
+        if self.compression == 'lz4':
+            return lz4_frame.compress(data)
+        return data
 
+    def _close_chunk(self) -> None:
+        """Write the open chunk (if it holds messages) and its message indexes."""
+        order, entries = self._order, self._entries
+        if not order:
+            return       # schemas and channels alone stay in the open chunk, as mcap's
+        data = bytes(self._chunk)
+        start = min(min(entries[c][0::2]) for c in order)
+        end = max(max(entries[c][0::2]) for c in order)
+        compressed = self._compress(data)
+        chunk = _serialise(Chunk(compression=self.compression, data=compressed,
+                                 message_start_time=start, message_end_time=end,
+                                 uncompressed_crc=zlib.crc32(data),
+                                 uncompressed_size=len(data)))
+        index = ChunkIndex(message_start_time=start, message_end_time=end,
+                           chunk_start_offset=self._pos, chunk_length=len(chunk),
+                           message_index_offsets={}, message_index_length=0,
+                           compression=self.compression, compressed_size=len(compressed),
+                           uncompressed_size=len(data))
+        self._write(chunk)
+        # The MessageIndex records, one per channel of the chunk, written from the packed
+        # entries with RecordBuilder's public calls (MessageIndex.write takes a list of
+        # tuples and makes two calls per entry).
+        builder = RecordBuilder()
+        first_message = self._closed_messages == 0
+        for channel_id in order:
+            entry = entries[channel_id]
+            index.message_index_offsets[channel_id] = self._pos + builder.count
+            builder.start_record(Opcode.MESSAGE_INDEX)
+            builder.write2(channel_id)
+            builder.write4(8 * len(entry))
+            if sys.byteorder != 'little':
+                entry.byteswap()
+            builder.write(entry.tobytes())
+            builder.finish_record()
+            count = len(entry) // 2
+            self._counts[channel_id] = self._counts.get(channel_id, 0) + count
+            self._closed_messages += count
+            del entry[:]
+        indexes = builder.end()
+        index.message_index_length = len(indexes)
+        self._write(indexes)
+        self._chunk_indexes.append(index)
+        self._chunk_count += 1
+        self._start_time = start if first_message else min(self._start_time, start)
+        self._end_time = max(self._end_time, end)
+        order.clear()
+        self._chunk.clear()
 
-def _no_op() -> None:
-    """Do nothing (the mcap writer's own add_message needs no sync)."""
+    def flush(self) -> None:
+        """Close the open chunk (if it holds messages) and flush the stream (no fsync)."""
+        self.sync()
+        self._close_chunk()
+        self._stream.flush()
+
+    # -- counts ---------------------------------------------------------------------------
+    @property
+    def message_count(self) -> int:
+        """Return the number of messages added (packed: after :meth:`sync`)."""
+        return self._closed_messages + sum(len(self._entries[c]) for c in self._order) // 2
+
+    def channel_message_counts(self) -> Dict[int, int]:
+        """Return channel id -> messages added, in the order of each channel's first one."""
+        counts = dict(self._counts)
+        for channel_id in self._order:
+            counts[channel_id] = counts.get(channel_id, 0) + len(self._entries[channel_id]) // 2
+        return counts
+
+    def message_times(self) -> tuple:
+        """Return (earliest, latest) log time of the messages added ((0, 0) if none)."""
+        times = [t for c in self._order for t in self._entries[c][0::2]]
+        if self._closed_messages:
+            times += [self._start_time, self._end_time]
+        return (min(times), max(times)) if times else (0, 0)
+
+    # -- summary --------------------------------------------------------------------------
+    def finish(self) -> None:
+        """Close the last chunk; write DataEnd, the summary, the Footer and the magic."""
+        self.sync()
+        self._close_chunk()
+        self._write(_serialise(DataEnd(data_section_crc=0)))
+        summary_start = self._pos
+        start, end = self.message_times()
+        statistics = Statistics(
+            attachment_count=0, channel_count=len(self.channels),
+            channel_message_counts=self.channel_message_counts(),
+            chunk_count=self._chunk_count, message_count=self.message_count,
+            message_end_time=end, message_start_time=start,
+            metadata_count=self._metadata_count, schema_count=len(self.schemas))
+        groups = ((Opcode.SCHEMA, list(self.schemas.values())),
+                  (Opcode.CHANNEL, list(self.channels.values())),
+                  (Opcode.STATISTICS, [statistics]),
+                  (Opcode.CHUNK_INDEX, self._chunk_indexes),
+                  (Opcode.ATTACHMENT_INDEX, []),
+                  (Opcode.METADATA_INDEX, self._metadata_indexes))
+        summary, offsets = b'', []
+        for opcode, records in groups:
+            data = _serialise(*records)
+            offsets.append(SummaryOffset(group_opcode=opcode,
+                                         group_start=summary_start + len(summary),
+                                         group_length=len(data)))
+            summary += data
+        offset_start = summary_start + len(summary)
+        summary += _serialise(*offsets)
+        crc = zlib.crc32(_FOOTER_START.pack(Opcode.FOOTER, 20, summary_start, offset_start),
+                         zlib.crc32(summary))
+        self._write(summary)
+        self._write(_serialise(Footer(summary_start=summary_start,
+                                      summary_offset_start=offset_start, summary_crc=crc)))
+        self._write(MCAP_MAGIC)
 
 
 def _version(dist: str) -> str:
@@ -326,6 +372,10 @@ class BagWriter:
     """
     Thread-safe writer of one rosbag2 bag directory with a single MCAP file.
 
+    :meth:`write`, :meth:`channel_writer` and :meth:`tap` queue a message without the lock
+    (one ``list.append``, atomic); every :data:`BATCH_MESSAGES` messages, and before any
+    other call reads or writes the file, the queue is packed into the chunk under the lock.
+
     Usage::
 
         with BagWriter('runs/demo') as bag:
@@ -338,8 +388,8 @@ class BagWriter:
                  flush_period: float = 1.0, custom_data: Optional[Mapping[str, str]] = None,
                  ros_distro: Optional[str] = None,
                  definitions: Optional[Callable[[str], MessageDefinition]] = None,
-                 clock: Callable[[], float] = time.monotonic, fast_path: bool = True,
-                 native: bool = True, zstd_level: int = DEFAULT_ZSTD_LEVEL) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 zstd_level: int = DEFAULT_ZSTD_LEVEL) -> None:
         """
         Create the bag directory and the MCAP file and write the header.
 
@@ -354,9 +404,6 @@ class BagWriter:
         :param ros_distro: ``ros_distro`` of the metadata (default ``$ROS_DISTRO`` or jazzy).
         :param definitions: type name -> :class:`MessageDefinition` (default: installed files).
         :param clock: monotonic time source in seconds, for the flush period.
-        :param fast_path: append messages with :class:`_ChunkAppender` (False: mcap's
-            ``add_message``; the file is the same).
-        :param native: the appender's queue compiled (``_mcap_native``) when it is built.
         :param zstd_level: zstd level of the chunks (``compression: zstd``), in [1, 22];
             default 1 as rosbag2; 3 gives mcap-python's file.
         :raises ValueError: for an out-of-range ``chunk_size``/``flush_period``/``zstd_level``
@@ -385,41 +432,23 @@ class BagWriter:
         self.compression = compression
         self.chunk_size = int(chunk_size)
         self.flush_period = float(flush_period)
+        #: The zstd level of the chunks (``compression: zstd``).
+        self.zstd_level = zstd_level
         self._clock = clock
         self._definitions = definitions or get_message_definition
         self._lock = threading.RLock()
         self._stream = open(self.mcap_path, 'xb')
-        options = dict(chunk_size=self.chunk_size, compression=COMPRESSIONS[compression],
-                       index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
-                       use_chunking=True, use_statistics=True, use_summary_offsets=True)
-        self._mcap = _LevelledMcapWriter(self._stream, zstd_level=zstd_level, **options)
-        if not self._mcap.usable():
-            self._mcap = McapWriter(self._stream, **options)
-        #: The zstd level the chunks get (mcap's 3 if its internals are not the expected ones).
-        self.zstd_level = getattr(self._mcap, 'zstd_level', MCAP_PYTHON_ZSTD_LEVEL)
+        self._mcap = McapFile(self._stream, self.chunk_size, compression, zstd_level)
+        self._pending = self._mcap.pending      # messages written, not packed yet
         self._mcap.start(profile=PROFILE, library=LIBRARY)
-        appender = (_ChunkAppender.attach(self._mcap, self.chunk_size, native)
-                    if fast_path else None)
-        self._appender = appender
-        self._add_message = appender.append if appender is not None else self._mcap.add_message
-        #: Called before (sync) and after (rebase) any other call on the mcap writer.
-        self._sync: Callable[[], None] = appender.sync if appender is not None else _no_op
-        self._rebase: Callable[[], None] = appender.rebase if appender is not None else _no_op
-        self._stats = appender._stats if appender is not None else None
-        self.fast_path = appender is not None
-        self.native = appender is not None and appender.native
         self._schemas: Dict[str, int] = {}
         self._channels: Dict[str, int] = {}
         self._topics: Dict[str, TopicInfo] = {}
-        self._counts: Dict[str, int] = {}       # without the fast path (mcap's own counts)
         self._file = FileInfo(path=self.mcap_name)
         self._meta = BagMetadata(
             relative_file_paths=[self.mcap_name], files=[self._file],
             custom_data=dict(custom_data or {}),
             ros_distro=ros_distro if ros_distro is not None else ros_distro_from_env())
-        self._start = MAX_TIME_NS
-        self._end = 0
-        self._count = 0
         self._closed = False
         self._last_flush = clock()
         self._write_metadata_record()
@@ -445,7 +474,6 @@ class BagWriter:
             self._check_open()
             if name in self._channels:
                 return self._channels[name]
-            self._sync()
             schema_id = self._schemas.get(type_name)
             if schema_id is None:
                 definition = definition or self._definitions(type_name)
@@ -457,9 +485,7 @@ class BagWriter:
                 topic=name, message_encoding=serialization_format, schema_id=schema_id,
                 metadata={'offered_qos_profiles': qos_mod.dump_profiles(profiles),
                           'topic_type_hash': type_description_hash})
-            self._rebase()
             self._channels[name] = channel_id
-            self._counts[name] = 0
             self._topics[name] = TopicInfo(
                 name=name, type=type_name, serialization_format=serialization_format,
                 offered_qos_profiles=profiles, type_description_hash=type_description_hash)
@@ -479,26 +505,31 @@ class BagWriter:
         :param data: serialised (CDR) bytes.
         :param log_time: receive time, ns since the epoch (>= 0).
         :param publish_time: source time in ns (default ``log_time``).
-        :param sequence: MCAP sequence number (rosbag2 writes 0).
+        :param sequence: MCAP sequence number, uint32 (rosbag2 writes 0).
         :raises KeyError: for an unregistered topic.
-        :raises ValueError: if the writer is closed.
+        :raises ValueError: if the writer is closed, or for a time or sequence out of range.
         """
-        # The recorder's hot path (one call per recorded message): positional calls, int
-        # counters, and the flush clock read every FLUSH_CHECK_EVERY messages only.
         if type(log_time) is not int or log_time < 0:
             log_time = max(0, int(log_time))
         if publish_time is None:
             publish_time = log_time
         elif type(publish_time) is not int or publish_time < 0:
             publish_time = max(0, int(publish_time))
+        if type(sequence) is not int:
+            sequence = int(sequence)
+        if log_time > _UINT64_MAX or publish_time > _UINT64_MAX \
+                or not 0 <= sequence <= _UINT32_MAX:
+            raise ValueError(f'log_time and publish_time must be uint64 ns and sequence '
+                             f'uint32, got {log_time}, {publish_time}, {sequence}')
         if type(data) is not bytes:
             data = bytes(data)
-        with self._lock:
-            if self._closed:
-                self._check_open()
-            self._add_message(self._channels[topic], log_time, data, publish_time,
-                              int(sequence))
-            self._count_message(topic, log_time)
+        if self._closed:
+            self._check_open()
+        channel_id = self._channels[topic]
+        pending = self._pending
+        pending.append((channel_id, log_time, publish_time, sequence, data))
+        if len(pending) >= BATCH_MESSAGES:
+            self._sync()
 
     def channel_writer(self, topic: str) -> Callable[[bytes, int], None]:
         """
@@ -507,15 +538,15 @@ class BagWriter:
         The lean form of :meth:`write` for a caller that already has CDR bytes and an int
         time (the recorder's publisher taps): no argument normalisation, the channel bound.
         """
-        channel_id = self._channels[topic]
-        lock, append, count = self._lock, self._add_message, self._count_message
+        channel_id, pending = self._channels[topic], self._pending
+        append = pending.append
 
         def write(data: bytes, time_ns: int) -> None:
-            with lock:
-                if self._closed:
-                    self._check_open()
-                append(channel_id, time_ns, data, time_ns, 0)
-                count(topic, time_ns)
+            if self._closed:
+                self._check_open()
+            append((channel_id, time_ns, time_ns, 0, data))
+            if len(pending) >= BATCH_MESSAGES:
+                self._sync()
 
         return write
 
@@ -525,41 +556,38 @@ class BagWriter:
         Return ``publish(msg)`` that calls `publish` and records a bytes `msg` on `topic`.
 
         log time = publish time = the system clock at the call; anything that is not bytes
-        goes to ``fallback(msg)`` (e.g. serialise, then :meth:`channel_writer`).  Compiled
-        (``_mcap_native.Tap``) with the compiled queue, else a Python function.
+        goes to ``fallback(msg)`` (e.g. serialise, then :meth:`channel_writer`).  Once the
+        bag is closed the tap only publishes: a publisher must not fail because the
+        recording ended.
         """
-        channel_id = self._channels[topic]
-        if self.native:
-            return _mcap_native.Tap(publish, self._appender.queue, channel_id,
-                                    self._chunk_full_locked, fallback)
-        write = self.channel_writer(topic)
+        channel_id, pending, time_ns = self._channels[topic], self._pending, time.time_ns
+        append = pending.append
 
         def tapped(msg: Any) -> None:
             publish(msg)
-            if type(msg) is bytes:
-                write(msg, time.time_ns())
-            else:
+            if type(msg) is not bytes:
                 fallback(msg)
+                return
+            now = time_ns()
+            append((channel_id, now, now, 0, msg))
+            if len(pending) >= BATCH_MESSAGES:
+                self._sync()
 
         return tapped
 
-    def _chunk_full_locked(self) -> None:
+    def _sync(self) -> None:
+        """Pack the queued messages (every BATCH_MESSAGES); flush if flush_period passed."""
         with self._lock:
-            if not self._closed:
-                self._appender.chunk_full()
+            self._pack_locked()
+            if not self._closed and self._clock() - self._last_flush >= self.flush_period:
+                self._flush_locked()
 
-    def _count_message(self, topic: str, log_time: int) -> None:
-        """Count one message (mcap keeps the counts on the fast path); check the flush."""
-        self._count += 1
-        if self._stats is None:
-            self._counts[topic] += 1
-            if log_time < self._start:
-                self._start = log_time
-            if log_time > self._end:
-                self._end = log_time
-        if not self._count % FLUSH_CHECK_EVERY and \
-                self._clock() - self._last_flush >= self.flush_period:
-            self._flush_locked()
+    def _pack_locked(self) -> None:
+        """Pack the queued messages into the chunk; once closed, drop them (taps)."""
+        if self._closed:
+            self._pending.clear()
+        else:
+            self._mcap.sync()
 
     def maybe_flush(self) -> bool:
         """Flush if ``flush_period`` has elapsed since the last flush; returns True if it did."""
@@ -576,9 +604,7 @@ class BagWriter:
                 self._flush_locked()
 
     def _flush_locked(self) -> None:
-        self._sync()
         self._mcap.flush()
-        self._rebase()
         self._last_flush = self._clock()
 
     # -- metadata ------------------------------------------------------------------------
@@ -586,10 +612,8 @@ class BagWriter:
     def message_count(self) -> int:
         """Return the number of messages written so far."""
         with self._lock:
-            if self._stats is None:
-                return self._count
-            self._sync()
-            return self._stats.message_count
+            self._pack_locked()
+            return self._mcap.message_count
 
     @property
     def closed(self) -> bool:
@@ -599,28 +623,24 @@ class BagWriter:
     def topic_counts(self) -> Dict[str, int]:
         """Return messages written per topic."""
         with self._lock:
-            if self._stats is None:
-                return dict(self._counts)
-            self._sync()
-            counts = self._stats.channel_message_counts
+            self._pack_locked()
+            counts = self._mcap.channel_message_counts()
             return {name: counts.get(cid, 0) for name, cid in self._channels.items()}
 
     def metadata(self) -> BagMetadata:
         """Return the bag metadata as of now (``bag_size`` = current MCAP file size)."""
         with self._lock:
+            self._pack_locked()
             meta = self._meta
-            count = self.message_count
-            meta.message_count = count
+            count = meta.message_count = self._mcap.message_count
             counts = self.topic_counts()
             for name, topic in self._topics.items():
                 topic.message_count = counts[name]
             meta.topics = list(self._topics.values())
-            if self._stats is not None and count:
-                self._start = self._stats.message_start_time
-                self._end = self._stats.message_end_time
             if count:
-                meta.starting_time = self._start
-                meta.duration = self._end - self._start
+                start, end = self._mcap.message_times()
+                meta.starting_time = start
+                meta.duration = end - start
             self._file.starting_time = meta.starting_time
             self._file.duration = meta.duration
             self._file.message_count = count
@@ -631,7 +651,6 @@ class BagWriter:
             return meta
 
     def _write_metadata_record(self) -> None:
-        self._sync()
         self._mcap.add_metadata('rosbag2', {'serialized_metadata': self.metadata().serialize()})
 
     def _check_open(self) -> None:
@@ -648,7 +667,6 @@ class BagWriter:
             if self._closed:
                 return self.metadata()
             try:
-                self._sync()
                 self._mcap.flush()
                 self._write_metadata_record()
                 self._mcap.finish()

@@ -17,10 +17,10 @@ queue. The offered profiles and the type hash (RIHS01) of the publishers are sto
 topic. Log time = the message's ``received_timestamp`` (or the node clock with
 ``use_sim_time``), publish time = its ``source_timestamp``.
 
-Nothing is lost on the recorder's side: each callback also takes up to ``drain_batch`` more
-queued messages (far fewer executor round trips; after a drain that found the queue empty
-the next ``DRAIN_BACKOFF`` messages of that topic skip the attempt), the reader history is
-keep_all, and
+Nothing is lost on the recorder's side: the subscriptions are rclpy's public raw
+subscriptions with message info, the executor takes every queued message and calls the
+callback once per message (:func:`main` spins rclpy's EventsExecutor, which does so without
+rebuilding a wait set per message), the reader history is keep_all, and
 :func:`configure_fastdds_reader_limits` (called by :func:`main`; call it before
 ``rclpy.init`` when embedding :class:`Recorder` in another process) lifts Fast DDS's default
 cap of 5000 unread samples per reader, beyond which even reliable keep_all readers drop data.
@@ -28,9 +28,9 @@ cap of 5000 unread samples per reader, beyond which even reliable keep_all reade
 
 In-process nodes can be tapped instead (:meth:`Recorder.tap`, what the demo does): rclpy has
 no intra-process delivery, so a subscription in the same process costs the executor a take
-and a callback per message (about 5 us, more than the loop's own work per message); a
-tapped publisher writes its payload to the bag in the publish call (log time = publish time
-= the recorder's clock at the call; message objects are serialised first).  A topic is
+and a callback per message, more than the loop's own work per message; a tapped publisher
+writes its payload to the bag in the publish call (log time = publish time = the
+recorder's clock at the call; message objects are serialised first).  A topic is
 tapped only while every publisher the graph shows on it belongs to a tapped node; when
 another one appears the topic goes back to a subscription (messages published before that
 subscription is matched can be missing).
@@ -71,6 +71,9 @@ from lie_regulator_ros.bag.writer import MAX_CHUNK_SIZE
 from lie_regulator_ros.bag.writer import MCAP_PYTHON_ZSTD_LEVEL
 from lie_regulator_ros.bag.writer import MIN_CHUNK_SIZE
 from lie_regulator_ros.bag.writer import ZSTD_LEVELS
+from lie_regulator_ros.nodes.common import DEFAULT_EXECUTOR
+from lie_regulator_ros.nodes.common import EXECUTORS
+from lie_regulator_ros.nodes.common import make_executor
 from lie_regulator_ros.nodes.common import MessageInfoCallback
 from lie_regulator_ros.nodes.common import spin_until
 from rcl_interfaces.msg import FloatingPointRange
@@ -80,7 +83,7 @@ from rcl_interfaces.msg import ParameterType
 import rclpy
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
@@ -149,10 +152,6 @@ def configure_fastdds_reader_limits(environ: Optional[MutableMapping[str, str]] 
     return str(path)
 
 
-#: Messages of a topic after an empty drain that skip the next drain attempt.
-DRAIN_BACKOFF = 16
-
-
 class RecorderConfigError(ValueError):
     """A recorder parameter has an invalid value (the message names it and the allowed ones)."""
 
@@ -205,11 +204,6 @@ PARAMETERS: Dict[str, Any] = {
         'in [0.05, 60].',
         ParameterType.PARAMETER_DOUBLE,
         floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)])),
-    'drain_batch': (256, _descriptor(
-        'Extra queued messages taken per subscription callback, in [0, 100000] '
-        '(0: one message per callback).',
-        ParameterType.PARAMETER_INTEGER,
-        integer_range=[IntegerRange(from_value=0, to_value=MAX_HISTORY_DEPTH)])),
     'history_depth': (0, _descriptor(
         f'Subscription history depth; 0 = keep_all (never drop). In [0, {MAX_HISTORY_DEPTH}].',
         ParameterType.PARAMETER_INTEGER,
@@ -254,7 +248,6 @@ class Recorder(Node):
                  poll_period: Optional[float] = None, chunk_size: Optional[int] = None,
                  compression: Optional[str] = None, zstd_level: Optional[int] = None,
                  flush_period: Optional[float] = None, history_depth: Optional[int] = None,
-                 drain_batch: Optional[int] = None,
                  start_paused: Optional[bool] = None,
                  custom_data: Optional[Dict[str, str]] = None, tap: Sequence[Node] = (),
                  node_name: str = NODE_NAME,
@@ -274,8 +267,7 @@ class Recorder(Node):
                  'poll_period': poll_period, 'chunk_size': chunk_size,
                  'compression': compression, 'zstd_level': zstd_level,
                  'flush_period': flush_period,
-                 'history_depth': history_depth, 'drain_batch': drain_batch,
-                 'start_paused': start_paused}
+                 'history_depth': history_depth, 'start_paused': start_paused}
         overrides = list(parameter_overrides or [])
         for name, value in given.items():
             if value is not None:
@@ -349,8 +341,7 @@ class Recorder(Node):
         checks = (('poll_period', 0.01, 60.0), ('flush_period', 0.05, 60.0),
                   ('chunk_size', MIN_CHUNK_SIZE, MAX_CHUNK_SIZE),
                   ('zstd_level', ZSTD_LEVELS[0], ZSTD_LEVELS[1]),
-                  ('history_depth', 0, MAX_HISTORY_DEPTH),
-                  ('drain_batch', 0, MAX_HISTORY_DEPTH))
+                  ('history_depth', 0, MAX_HISTORY_DEPTH))
         for name, low, high in checks:
             if not low <= values[name] <= high:
                 raise RecorderConfigError(
@@ -433,7 +424,7 @@ class Recorder(Node):
                 def tapped(msg: Any, _publish: Any = publish) -> None:
                     _publish(msg)
                     record(msg)
-            else:   # the system clock: compiled when the bag writer's queue is
+            else:   # the system clock: the bag writer's own tap
                 tapped = self._writer.tap(name, publish, record)
             taps.append((pub, own, tapped))
         self._tapped[name] = taps
@@ -595,49 +586,21 @@ class Recorder(Node):
                                 'is incompatible with the reliable subscription; its '
                                 'messages are not recorded')
 
-    def _make_callback(self, topic: str):
-        writer = self._writer
-        write = writer.write
+    def _make_callback(self, topic: str) -> MessageInfoCallback:
+        """Return the raw subscription's callback(data, info): one message per call."""
+        write = self._writer.write
         use_clock = self.get_parameter('use_sim_time').value
-        batch = self._config['drain_batch']
-        # Draining pays one take attempt per message; when a drain finds the queue empty
-        # (the executor keeps up, e.g. a lockstep loop), the next DRAIN_BACKOFF messages
-        # skip it.  A backlog is drained again within DRAIN_BACKOFF messages.
-        skip = [0]
+        clock = self.get_clock()
 
-        def record(data: bytes, info: Dict[str, Any]) -> None:
+        def callback(data: bytes, info: Dict[str, Any]) -> None:
             if self._paused:
                 self._skipped_paused += 1
                 return
             received = info.get('received_timestamp') or 0
             if use_clock or received <= 0:
-                received = self.get_clock().now().nanoseconds
-            write(topic, data, received, info.get('source_timestamp') or received)
-
-        def callback(data: bytes, info: Dict[str, Any]) -> None:
+                received = clock.now().nanoseconds
             try:
-                record(data, info)
-                if skip[0]:
-                    skip[0] -= 1
-                    return
-                # Take what else is queued now, without a trip through the executor per
-                # message (rclpy's wait-set rebuild dominates the cost per message).
-                sub = self._subs.get(topic)
-                taken_any = False
-                for _ in range(batch):
-                    if sub is None:
-                        break
-                    try:
-                        with sub.handle:
-                            taken = sub.handle.take_message(sub.msg_type, True)
-                    except Exception:  # noqa: B902 - e.g. InvalidHandle once destroyed
-                        break
-                    if taken is None:
-                        break
-                    taken_any = True
-                    record(taken[0], taken[1])
-                if not taken_any:
-                    skip[0] = DRAIN_BACKOFF
+                write(topic, data, received, info.get('source_timestamp') or received)
             except ValueError:
                 self._dropped += 1  # a message taken after close(): nothing to write to
 
@@ -702,10 +665,13 @@ def _build_parser() -> argparse.ArgumentParser:
                         help='topics to record (parameter topics)')
     parser.add_argument('--compression', choices=sorted(COMPRESSIONS),
                         help='chunk compression (parameter compression)')
+    parser.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
+                        help=f'rclpy executor (default {DEFAULT_EXECUTOR}: it takes and '
+                             'dispatches each message without rebuilding a wait set)')
     return parser
 
 
-def _drain(executor: SingleThreadedExecutor, recorder: Recorder, quiet: float = 0.1,
+def _drain(executor: Executor, recorder: Recorder, quiet: float = 0.1,
            limit: float = 2.0) -> None:
     """Take the messages already delivered: spin until ``quiet`` s pass without one (<= limit)."""
     deadline = time.monotonic() + limit
@@ -746,19 +712,22 @@ def main(args: Optional[Sequence[str]] = None) -> int:
                signal_handler_options=SignalHandlerOptions.NO)
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     recorder = None
+    executor = None
     try:
         try:
             recorder = Recorder(context=context, **kwargs)
         except (RecorderConfigError, FileExistsError, OSError) as err:
             print(f'recorder_node: error: {err}', file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor(context=context)
+        executor = make_executor(context, options.executor)
         executor.add_node(recorder)
         spin_until(executor, lambda: stop.is_set() or not context.ok())
         if context.ok():
             _drain(executor, recorder)
         return 0
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         if recorder is not None:
             recorder.destroy_node()
         for sig, handler in previous.items():

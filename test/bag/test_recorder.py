@@ -221,6 +221,42 @@ def test_other_executors(tmp_path, ros_context, spin_until, kind):
     assert values == [serialize_message(Float64(data=float(i))) for i in range(500)]
 
 
+@pytest.mark.parametrize('kind', ['single', 'events'])
+def test_a_queued_burst_is_recorded_whole_and_in_order(tmp_path, ros_context, spin_until,
+                                                       kind):
+    """Messages queued while nobody spins are all taken later, one callback per message."""
+    from lie_regulator_ros.nodes.common import make_executor
+    from rclpy.qos import HistoryPolicy
+    executor = make_executor(ros_context, kind)
+    node = rclpy.create_node('publishers', context=ros_context)
+    keep_all = QoSProfile(depth=1, history=HistoryPolicy.KEEP_ALL)
+    pubs = {name: node.create_publisher(Float64, f'{NS}/{name}', keep_all)
+            for name in ('a', 'b')}
+    recorder = Recorder(bag_path=str(tmp_path / 'b'), poll_period=0.05, context=ros_context)
+    executor.add_node(node)
+    executor.add_node(recorder)
+    count = 2000          # per topic: below Fast DDS's default 5000 unread samples per reader
+    sent = {f'{NS}/{name}': [] for name in pubs}
+    try:
+        assert spin_until(executor, lambda: all(
+            p.get_subscription_count() == 1 for p in pubs.values()))
+        for i in range(count):                # nothing is taken meanwhile
+            for name, pub in pubs.items():
+                data = serialize_message(Float64(data=float(i)))
+                pub.publish(data)
+                sent[f'{NS}/{name}'].append(data)
+        assert recorder.message_count == 0
+        assert spin_until(executor, lambda: recorder.message_count == 2 * count, timeout=60.0)
+        recorder.close()
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        recorder.destroy_node()
+        node.destroy_node()
+    reader = BagReader(tmp_path / 'b')
+    for topic, payloads in sent.items():
+        assert [m.data for m in reader.messages(topics=[topic])] == payloads, topic
+
+
 def test_tapped_publishers_are_recorded_and_a_foreign_publisher_switches_to_a_subscription(
         tmp_path, ros_context, executor, spin_until):
     """tap=[node]: its topics are recorded in publish; another publisher -> subscription."""

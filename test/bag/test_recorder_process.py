@@ -175,6 +175,7 @@ def test_help_and_bad_parameter(tmp_path, ros_env):
 BURST_SCRIPT = """
 import sys
 from lie_regulator_ros.nodes import recorder_node
+from lie_regulator_ros.nodes.common import make_executor
 if sys.argv[2] == 'raise':
     recorder_node.configure_fastdds_reader_limits()
 import rclpy
@@ -185,7 +186,7 @@ rclpy.init(context=context)
 node = rclpy.create_node('burst', context=context)
 pub = node.create_publisher(Float64, '/burst', QoSProfile(depth=10))
 recorder = recorder_node.Recorder(bag_path=sys.argv[1], context=context)
-executor = rclpy.executors.SingleThreadedExecutor(context=context)
+executor = make_executor(context)     # recorder_node's default executor
 executor.add_node(recorder)
 while pub.get_subscription_count() < 1:
     executor.spin_once(timeout_sec=0.05)

@@ -14,8 +14,8 @@ from lie_regulator_ros.bag.reader import BagError
 from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.bag.reader import read_messages
 from lie_regulator_ros.bag.recover import recover_bag
-from lie_regulator_ros.bag import writer as writer_module
 from lie_regulator_ros.bag.writer import BagWriter
+from lie_regulator_ros.bag.writer import BATCH_MESSAGES
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import pytest
@@ -356,89 +356,126 @@ def _random_messages(n: int = 3000) -> list:
     return messages
 
 
-def _write_random_bag(bag, messages, compression, **options) -> bytes:
+def _operations(messages: list) -> list:
+    """Return the calls of a run: topics (one added mid-chunk), messages, flushes."""
+    ops = [('topic', '/a', 'std_msgs/msg/String'), ('topic', '/b', 'std_msgs/msg/String')]
+    for k, (topic, data, log_time, publish_time, seq) in enumerate(messages):
+        if k == len(messages) // 2:        # a new topic and a new type in the middle of a chunk
+            ops.append(('topic', '/c', 'std_msgs/msg/Float64'))
+        if topic == '/c' and k < len(messages) // 2:
+            topic = '/a'
+        ops.append(('message', topic, data, log_time, publish_time, seq))
+    ops.append(('flush',))                 # a flush in the middle of the run
+    first = [op for op in ops if op[0] == 'message'][:100]
+    ops += [('message', topic, data, log_time + 10**8, publish_time, seq)
+            for _, topic, data, log_time, publish_time, seq in first]
+    return ops
+
+
+def _write_ops(bag: Path, ops: list, compression: str, **options) -> BagWriter:
     ticks = iter(range(10**6))
     writer = BagWriter(bag, chunk_size=4096, compression=compression,
                        clock=lambda: float(next(ticks)), flush_period=1e9,
                        mcap_name='run.mcap', **options)
-    for name in ('/a', '/b', '/c'):
-        writer.add_topic(name, 'std_msgs/msg/String', type_description_hash=HASH)
-    for topic, data, log_time, publish_time, seq in messages:
-        writer.write(topic, data, log_time, publish_time, seq)
-    writer.flush()
-    writer.write(*messages[0][:2], messages[0][2] + 10**8)
+    for op in ops:
+        if op[0] == 'topic':
+            writer.add_topic(op[1], op[2], [RELIABLE], type_description_hash=HASH)
+        elif op[0] == 'message':
+            writer.write(*op[1:])
+        else:
+            writer.flush()
+    return writer
+
+
+def _replay_with_mcap_writer(path: Path, ops: list, compression: str, reference: bytes) -> bytes:
+    """Make the same calls on mcap's own Writer (schemas, channels and metadata as stored)."""
+    import io
+    from mcap.writer import CompressionType
+    from mcap.writer import IndexType
+    from mcap.writer import Writer
+
+    reader = make_reader(io.BytesIO(reference))
+    header, summary = reader.get_header(), reader.get_summary()
+    schemas = {s.name: s for s in summary.schemas.values()}
+    channels = {c.topic: c for c in summary.channels.values()}
+    metadata = [m.metadata for m in reader.iter_metadata()]
+    assert len(metadata) == 2                      # at open and at close
+    with open(path, 'wb') as stream:
+        mcap = Writer(stream, chunk_size=4096, compression={
+            'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+            'none': CompressionType.NONE}[compression], index_types=IndexType.ALL)
+        mcap.start(profile=header.profile, library=header.library)
+        mcap.add_metadata('rosbag2', metadata[0])
+        schema_ids, channel_ids = {}, {}
+        for op in ops:
+            if op[0] == 'topic':
+                if op[2] not in schema_ids:
+                    s = schemas[op[2]]
+                    schema_ids[op[2]] = mcap.register_schema(s.name, s.encoding, s.data)
+                c = channels[op[1]]
+                channel_ids[op[1]] = mcap.register_channel(
+                    c.topic, c.message_encoding, schema_ids[op[2]], c.metadata)
+            elif op[0] == 'message':
+                _, topic, data, log_time, publish_time, seq = op
+                mcap.add_message(channel_ids[topic], log_time, data, publish_time, seq)
+            else:
+                mcap.flush()
+        mcap.flush()
+        mcap.add_metadata('rosbag2', metadata[1])
+        mcap.finish()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])
+def test_the_file_is_mcap_writers_byte_for_byte_at_zstd_level_3(tmp_path, compression):
+    """At mcap-python's zstd level the file is what mcap's Writer writes for the same calls."""
+    ops = _operations(_random_messages())
+    writer = _write_ops(tmp_path / 'ours', ops, compression, zstd_level=3)
+    sent = [op for op in ops if op[0] == 'message']
+    assert writer.message_count == len(sent) == 3100
+    assert writer.topic_counts() == {t: sum(1 for op in sent if op[1] == t)
+                                     for t in ('/a', '/b', '/c')}
     writer.close()
-    return (bag / writer.mcap_name).read_bytes()
+    ours = (tmp_path / 'ours' / 'run.mcap').read_bytes()
+    assert _replay_with_mcap_writer(tmp_path / 'mcap.mcap', ops, compression, ours) == ours
+    with open(tmp_path / 'ours' / 'run.mcap', 'rb') as stream:
+        reader = make_reader(stream)
+        read = [(c.topic, m.data, m.log_time, m.publish_time, m.sequence)
+                for _, c, m in reader.iter_messages(log_time_order=False)]
+        assert len(reader.get_summary().chunk_indexes) > 100     # many chunks closed
+    assert read == [op[1:] for op in sent]
 
 
 @pytest.mark.parametrize('compression', ['zstd', 'none'])
-def test_zstd_level_3_writes_mcap_pythons_file_and_level_1_the_same_records(
-        tmp_path, compression, monkeypatch):
-    """Our chunk finalisation at level 3 = mcap 1.6's own, byte for byte; level 1 differs."""
-    messages = _random_messages(2000)
-    levelled = _write_random_bag(tmp_path / 'ours3', messages, compression, zstd_level=3)
-    level1 = _write_random_bag(tmp_path / 'ours1', messages, compression)
-    with monkeypatch.context() as patch:
-        patch.setattr(writer_module._LevelledMcapWriter, 'usable', lambda self: False)
-        plain = BagWriter(tmp_path / 'probe')
-        assert plain.zstd_level == 3 and type(plain._mcap) is writer_module.McapWriter
-        plain.close()
-        mcaps = _write_random_bag(tmp_path / 'mcap', messages, compression, zstd_level=1)
-    assert levelled == mcaps
-    assert (level1 == mcaps) is (compression == 'none')
+def test_zstd_level_1_writes_the_same_records(tmp_path, compression):
+    """The default level 1 (rosbag2's) changes only the compressed chunk bytes."""
+    import io
+
+    ops = _operations(_random_messages(2000))
+    level3 = _write_ops(tmp_path / 'ours3', ops, compression, zstd_level=3)
+    level1 = _write_ops(tmp_path / 'ours1', ops, compression)
+    assert (level1.zstd_level, level3.zstd_level) == (1, 3)
+    files = []
+    for writer in (level1, level3):
+        writer.close()
+        files.append(writer.mcap_path.read_bytes())
 
     def records(data):
-        import io
+        reader = make_reader(io.BytesIO(data))
         return [(c.topic, m.data, m.log_time, m.publish_time, m.sequence)
-                for _, c, m in make_reader(io.BytesIO(data)).iter_messages(log_time_order=False)]
-    assert records(level1) == records(mcaps) and len(records(level1)) == 2001
+                for _, c, m in reader.iter_messages(log_time_order=False)]
+    assert (files[0] == files[1]) is (compression == 'none')
+    assert records(files[0]) == records(files[1]) and len(records(files[0])) == 2100
     if compression == 'zstd':
-        assert len(level1) < 1.1 * len(mcaps)      # about the same ratio
+        assert len(files[0]) < 1.1 * len(files[1])      # about the same ratio
 
 
-@pytest.mark.parametrize('compression', ['zstd', 'none'])
-def test_fast_append_path_writes_the_same_file_as_mcap_add_message(tmp_path, compression):
-    """_ChunkAppender (compiled and Python queue) = mcap's Writer.add_message, byte for byte."""
-    messages = _random_messages()
-    files = []
-    for fast, native in ((True, True), (True, False), (False, False)):
-        bag = tmp_path / f'bag_{fast}_{native}'
-        ticks = iter(range(10**6))
-        writer = BagWriter(bag, chunk_size=4096, compression=compression,
-                           clock=lambda: float(next(ticks)), flush_period=1e9,
-                           fast_path=fast, native=native, mcap_name='run.mcap')
-        assert writer.fast_path is fast
-        assert writer.native is (native and writer_module._mcap_native is not None)
-        for name in ('/a', '/b'):
-            writer.add_topic(name, 'std_msgs/msg/String', type_description_hash=HASH)
-        for k, (topic, data, log_time, publish_time, seq) in enumerate(messages):
-            if k == 1500:                  # a topic added in the middle of a chunk
-                writer.add_topic('/c', 'std_msgs/msg/String', type_description_hash=HASH)
-            if topic == '/c' and k < 1500:
-                topic = '/a'
-            writer.write(topic, data, log_time, publish_time, seq)
-        writer.flush()                     # a flush in the middle of the run
-        assert writer.message_count == 3000 and sum(writer.topic_counts().values()) == 3000
-        for topic, data, log_time, publish_time, seq in messages[:100]:
-            writer.write(topic, data, log_time + 10**8, publish_time, seq)
-        writer.close()
-        files.append((bag / writer.mcap_name).read_bytes())
-    assert files[0] == files[1] == files[2]
-    messages = [('/a' if t == '/c' and k < 1500 else t, d, lt, pt, sq)
-                for k, (t, d, lt, pt, sq) in enumerate(messages)]
-    with open(tmp_path / 'bag_True_True' / 'run.mcap', 'rb') as stream:
-        read = [(c.topic, m.data, m.log_time) for _, c, m in make_reader(stream).iter_messages(
-            log_time_order=False)]
-    assert len(read) == 3100 and read[:3000] == [(t, d, lt) for t, d, lt, _, _ in messages]
-
-
-@pytest.mark.parametrize('native', [True, False])
-def test_tap_records_what_is_published(tmp_path, native):
+def test_tap_records_what_is_published(tmp_path):
     """BagWriter.tap: publish is called first, bytes are recorded, the rest goes to fallback."""
     import time
 
     published, fallback = [], []
-    writer = BagWriter(tmp_path / 'bag', chunk_size=2048, native=native)
+    writer = BagWriter(tmp_path / 'bag', chunk_size=2048)
     writer.add_topic('/t', 'std_msgs/msg/String')
     tap = writer.tap('/t', published.append, fallback.append)
     t0 = time.time_ns()
@@ -452,9 +489,82 @@ def test_tap_records_what_is_published(tmp_path, native):
     assert fallback == ['0', '100', '200', '300', '400']
     assert writer.message_count == 500
     writer.close()
+    tap(b'after close')                         # published, not recorded
+    assert published[-1] == b'after close' and writer.message_count == 500
     with open(tmp_path / 'bag' / 'bag_0.mcap', 'rb') as stream:
         read = [(m.data, m.log_time, m.publish_time)
                 for _, _, m in make_reader(stream).iter_messages(log_time_order=False)]
     assert [d for d, _, _ in read] == payloads
     assert all(t0 <= lt == pt <= t1 for _, lt, pt in read)
     assert [lt for _, lt, _ in read] == sorted(lt for _, lt, _ in read)
+
+
+def test_out_of_range_fields_are_refused_at_write(tmp_path):
+    """A time or sequence the Message record cannot hold raises in write, nothing is queued."""
+    with BagWriter(tmp_path / 'bag') as writer:
+        writer.add_topic('/t', 'std_msgs/msg/String')
+        for kwargs in ({'log_time': 2**64}, {'log_time': T0, 'publish_time': 2**64},
+                       {'log_time': T0, 'sequence': 2**32}, {'log_time': T0, 'sequence': -1}):
+            with pytest.raises(ValueError, match='uint64 ns and sequence uint32'):
+                writer.write('/t', b'x', **kwargs)
+        writer.write('/t', b'x', T0, sequence=2**32 - 1)
+        assert writer.message_count == 1
+    with open(tmp_path / 'bag' / 'bag_0.mcap', 'rb') as stream:
+        assert [m.sequence for _, _, m in make_reader(stream).iter_messages()] == [2**32 - 1]
+
+
+def test_the_flush_period_is_checked_while_writing(tmp_path):
+    """Without maybe_flush calls, a chunk reaches the file once flush_period has passed."""
+    clock = FakeClock()
+    writer = BagWriter(tmp_path / 'bag', flush_period=1.0, clock=clock)
+    writer.add_topic('/t', 'std_msgs/msg/String')
+    path = writer.mcap_path
+    for i in range(BATCH_MESSAGES):
+        writer.write('/t', b'early', T0 + i)
+    assert sum(1 for _ in read_messages(path)) == 0      # the open chunk is in memory
+    clock.now = 1.5
+    for i in range(BATCH_MESSAGES):
+        writer.write('/t', b'late', T0 + 10**6 + i)
+    assert sum(1 for _ in read_messages(path)) == 2 * BATCH_MESSAGES
+    writer.close()
+
+
+def test_concurrent_writers_lose_nothing(tmp_path):
+    """Taps, write and channel_writer from several threads, with reads and flushes meanwhile."""
+    import threading
+
+    count, threads = 3000, []
+    writer = BagWriter(tmp_path / 'bag', chunk_size=4096)
+    topics = [f'/t{k}' for k in range(4)]
+    for topic in topics:
+        writer.add_topic(topic, 'std_msgs/msg/String')
+    start = threading.Barrier(len(topics) + 1)
+
+    def produce(k: int) -> None:
+        topic = topics[k]
+        send = (writer.tap(topic, lambda msg: None, None) if k == 0 else
+                writer.channel_writer(topic) if k == 1 else None)
+        start.wait()
+        for i in range(count):
+            data = f'{topic} {i}'.encode()
+            if k == 0:
+                send(data)
+            elif k == 1:
+                send(data, T0 + i)
+            else:
+                writer.write(topic, data, T0 + i)
+
+    for k in range(len(topics)):
+        threads.append(threading.Thread(target=produce, args=(k,)))
+        threads[-1].start()
+    start.wait()
+    while any(t.is_alive() for t in threads):
+        assert writer.message_count <= len(topics) * count
+        writer.flush()
+    for thread in threads:
+        thread.join()
+    assert writer.topic_counts() == {topic: count for topic in topics}
+    writer.close()
+    for topic in topics:
+        payloads = [m.data for m in BagReader(tmp_path / 'bag').messages(topics=[topic])]
+        assert payloads == [f'{topic} {i}'.encode() for i in range(count)], topic
