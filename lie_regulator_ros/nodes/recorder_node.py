@@ -51,7 +51,6 @@ import argparse
 import datetime
 import os
 import re
-import signal
 import sys
 import tempfile
 import threading
@@ -71,10 +70,12 @@ from lie_regulator_ros.bag.writer import MAX_CHUNK_SIZE
 from lie_regulator_ros.bag.writer import MCAP_PYTHON_ZSTD_LEVEL
 from lie_regulator_ros.bag.writer import MIN_CHUNK_SIZE
 from lie_regulator_ros.bag.writer import ZSTD_LEVELS
+from lie_regulator_ros.nodes.common import close
 from lie_regulator_ros.nodes.common import DEFAULT_EXECUTOR
 from lie_regulator_ros.nodes.common import EXECUTORS
 from lie_regulator_ros.nodes.common import make_executor
 from lie_regulator_ros.nodes.common import MessageInfoCallback
+from lie_regulator_ros.nodes.common import SignalStop
 from lie_regulator_ros.nodes.common import spin_until
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
@@ -701,38 +702,27 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     if options.compression:
         kwargs['compression'] = options.compression
 
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        stop.set()
-
     configure_fastdds_reader_limits()
     context = Context()
-    rclpy.init(args=['recorder_node'] + argv[ros_start:], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     recorder = None
     executor = None
-    try:
+    with SignalStop() as stop:
+        rclpy.init(args=['recorder_node'] + argv[ros_start:], context=context,
+                   signal_handler_options=SignalHandlerOptions.NO)
         try:
-            recorder = Recorder(context=context, **kwargs)
-        except (RecorderConfigError, FileExistsError, OSError) as err:
-            print(f'recorder_node: error: {err}', file=sys.stderr)
-            return 2
-        executor = make_executor(context, options.executor)
-        executor.add_node(recorder)
-        spin_until(executor, lambda: stop.is_set() or not context.ok())
-        if context.ok():
-            _drain(executor, recorder)
-        return 0
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if recorder is not None:
-            recorder.destroy_node()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        rclpy.try_shutdown(context=context)
+            try:
+                recorder = Recorder(context=context, **kwargs)
+            except (RecorderConfigError, FileExistsError, OSError) as err:
+                print(f'recorder_node: error: {err}', file=sys.stderr)
+                return 2
+            executor = make_executor(context, options.executor)
+            executor.add_node(recorder)
+            spin_until(executor, lambda: stop.is_set() or not context.ok())
+            if context.ok():
+                _drain(executor, recorder)
+            return 0
+        finally:
+            close(executor, [recorder] if recorder is not None else [], context)
 
 
 if __name__ == '__main__':
