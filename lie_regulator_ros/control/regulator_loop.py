@@ -5,7 +5,7 @@ The regulator node's logic without ROS: input samples in, steps and their output
 trigger (:mod:`.sequencing`), the safe step (:func:`.regulator.safe_step`) and the
 safe-hold state machine (:mod:`.supervision`).  The regulator node translates messages into
 samples, calls it, and publishes what it hands to its `outputs` (docs/safety.md describes
-the rules; test/control/test_regulator_loop.py runs them without rclpy).
+the rules; test/control/test_sequencing.py runs them without rclpy).
 """
 
 import time

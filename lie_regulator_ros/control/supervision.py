@@ -5,7 +5,7 @@ The regulator loop's safe-hold state machine, counters and diagnostics (no ROS).
 with the reason of a hold and the run's counters; :func:`statuses` assembles the four
 /diagnostics statuses (assumptions, inputs, actuators, loop) as plain values, which the
 regulator node turns into diagnostic_msgs/DiagnosticStatus.  Tested without rclpy
-(test/control/test_supervision.py).
+(test/control/test_sequencing.py).
 """
 
 import math
