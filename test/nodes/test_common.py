@@ -2,12 +2,15 @@
 nodes.common helpers of the executables: spin_until and the real-time RealtimeTicker.
 
 spin_until runs the executor's own loop between checks of done() (every `poll` s or when
-the `wake` future completes), with both executors.  RealtimeTicker is fed tick times with
-known latencies: a tick less late than the first is one period on, not a repeat; a tick
-whole periods behind the least late grid counts those periods as missed.
+the `wake` future completes), with both executors.  Its timeout is read from the monotonic
+clock, which these tests replace by a stepped clock that moves only in the test's callbacks
+(1/128 s per timer tick, 1/1024 s per echoed message): a timeout then means so many
+callbacks, however loaded the machine, and the tests check which callbacks ran before the
+spin returned, never how long it took (bench/bench_spin_until.py measures that).
+RealtimeTicker is fed tick times with known latencies: a tick less late than the first is
+one period on, not a repeat; a tick whole periods behind the least late grid counts those
+periods as missed.
 """
-
-import time
 
 import pytest
 import rclpy
@@ -17,9 +20,32 @@ from lie_regulator_ros.nodes.common import make_executor
 from lie_regulator_ros.nodes.common import RealtimeTicker
 from lie_regulator_ros.nodes.common import spin_until
 
+TICK = 2.0 ** -7        # s of the stepped clock per timer tick (binary fractions: exact sums)
+ECHO = 2.0 ** -10       # s of the stepped clock per echoed message
+
+
+class SteppedClock:
+    """Stand-in for the ``time`` module of spin_until: monotonic() moves only when stepped."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+        self.reads = 0
+
+    def monotonic(self) -> float:
+        self.reads += 1
+        return self.now
+
+
+def _use_stepped_clock(monkeypatch, clock: SteppedClock) -> None:
+    # spin_until's own module globals: whichever module it lives in after a refactor.
+    assert 'time' in spin_until.__globals__, 'spin_until no longer reads time.monotonic'
+    monkeypatch.setitem(spin_until.__globals__, 'time', clock)
+
 
 @pytest.mark.parametrize('kind', ['events', 'single'])
-def test_spin_until_runs_callbacks_stops_on_wake_and_times_out(ros_context, kind):
+def test_spin_until_runs_callbacks_stops_on_wake_and_times_out(ros_context, kind, monkeypatch):
+    clock = SteppedClock()
+    _use_stepped_clock(monkeypatch, clock)
     node = rclpy.create_node('spin_until_probe', context=ros_context)
     executor = make_executor(ros_context, kind)
     executor.add_node(node)
@@ -27,36 +53,47 @@ def test_spin_until_runs_callbacks_stops_on_wake_and_times_out(ros_context, kind
     wake = Future()
 
     def on_tick():
-        ticks.append(time.monotonic())
+        clock.now += TICK
+        ticks.append(clock.now)
         if len(ticks) == 5:
             wake.set_result(True)
 
-    node.create_timer(0.01, on_tick)
+    node.create_timer(TICK, on_tick)
+    checks = []
+
+    def woken():
+        checks.append(len(ticks))
+        return wake.done()
+
     try:
-        start = time.monotonic()
-        # poll 10 s: only the completed future can end the spin this early.
-        assert spin_until(executor, lambda: wake.done(), timeout=20.0, poll=10.0, wake=wake)
-        assert len(ticks) >= 5 and time.monotonic() - start < 5.0
-        start = time.monotonic()
-        assert not spin_until(executor, lambda: False, timeout=0.3, poll=0.1)
-        assert 0.3 <= time.monotonic() - start < 3.0
-        assert len(ticks) > 10                  # the timer kept running meanwhile
+        # poll 10 s, timeout 20 s: done() is checked on entry and on return only, so the
+        # completed future ended the spin, right after the tick that completed it.
+        assert spin_until(executor, woken, timeout=20.0, poll=10.0, wake=wake)
+        assert checks == [0, 5] and len(ticks) == 5, (checks, len(ticks))
+        # The timeout: False once 0.25 s of the clock (32 ticks) passed, not before; the
+        # timer kept running meanwhile (it is what moves the clock).
+        start = len(ticks)
+        assert not spin_until(executor, lambda: False, timeout=0.25, poll=0.1)
+        assert len(ticks) - start >= 32, len(ticks) - start
+        assert clock.reads
     finally:
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
 
 
 @pytest.mark.parametrize('kind', ['events', 'single'])
-def test_spin_until_returns_while_the_executor_stays_busy(ros_context, kind):
+def test_spin_until_returns_while_the_executor_stays_busy(ros_context, kind, monkeypatch):
     # A message that re-publishes itself keeps the executor busy without a pause; rclpy
     # 7.1's EventsExecutor then never returns at a spin_until_future_complete timeout.
     from std_msgs.msg import Int64
     node = rclpy.create_node('spin_until_busy', context=ros_context)
     pub = node.create_publisher(Int64, 'ping', 10)
     count = [0]
+    clock = SteppedClock()
 
     def echo(msg):
         count[0] += 1
+        clock.now += ECHO
         pub.publish(msg)
 
     node.create_subscription(Int64, 'ping', echo, 10)
@@ -64,15 +101,20 @@ def test_spin_until_returns_while_the_executor_stays_busy(ros_context, kind):
     executor.add_node(node)
     try:
         assert spin_until(executor, lambda: pub.get_subscription_count() == 1, timeout=10.0)
+        _use_stepped_clock(monkeypatch, clock)
         pub.publish(Int64())
-        start = time.monotonic()
-        assert not spin_until(executor, lambda: False, timeout=0.3, poll=0.05)
-        assert 0.3 <= time.monotonic() - start < 5.0 and count[0] > 10
+        start = count[0]
+        # spin_until's poll timer still gets its turn among the echoes: False once 0.25 s
+        # of the clock (256 echoes) passed, not before.
+        assert not spin_until(executor, lambda: False, timeout=0.25, poll=0.05)
+        assert count[0] - start >= 256, count[0] - start
+        # No timeout: done() alone ends the spin, set by a timer's callback amid the echoes.
         stop = [False]
         node.create_timer(0.2, lambda: stop.__setitem__(0, True))
-        start = time.monotonic()
-        assert spin_until(executor, lambda: stop[0], poll=0.05)    # no timeout: done() only
-        assert time.monotonic() - start < 5.0
+        start = count[0]
+        assert spin_until(executor, lambda: stop[0], poll=0.05)
+        assert count[0] > start                 # the echoes went on meanwhile
+        assert clock.reads
     finally:
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()

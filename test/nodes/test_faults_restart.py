@@ -12,18 +12,21 @@ k_r with a fresh internal model (delta = 0) and its attitude estimate reset to X
 import re
 import signal
 import subprocess
-import time
 
 import numpy as np
 import pytest
 
 from lie_regulator_ros import config
 from lie_regulator_ros.nodes.common import make_executor, StepClock
+from lie_regulator_ros.nodes.common import spin_until as spin_executor
 from lie_regulator_ros.nodes.demo import LoopMonitor
 from lie_regulator_ros.sim.faults import FaultModel, simulate_faults
 
 from .conftest import BACKSTEPPING, REPO
 from .test_multiprocess import _command
+from .test_multiprocess import NO_DEADLINE
+from .test_multiprocess import sigint_and_collect
+from .test_multiprocess import WINDOW
 
 DURATION = 50.0
 KILL_AT = 1000          # step (t = 10 s)
@@ -36,9 +39,6 @@ def _start(exe, extra, env):
 
 
 @pytest.mark.slow
-# Three DDS processes on a loaded 2-core machine: one rerun absorbs a rare slow shutdown
-# (seen once in CI: a regulator_node not out 30 s after SIGINT); a real failure fails twice.
-@pytest.mark.flaky(reruns=1, reruns_delay=2)
 def test_killed_regulator_is_replaced_and_the_loop_converges_again(ros_context, ros_env):
     steps = StepClock(1.0, 0.01)
     monitor = LoopMonitor(steps, context=ros_context)
@@ -49,11 +49,12 @@ def test_killed_regulator_is_replaced_and_the_loop_converges_again(ros_context, 
     outputs = {}
 
     def spin_until(done, timeout):
-        end = time.monotonic() + timeout
-        while not done() and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-            dead = [exe for exe, p in procs.items() if p.poll() is not None]
-            assert not dead, {exe: procs[exe].communicate()[0][-3000:] for exe in dead}
+        # The executor's own loop takes the messages (see test_multiprocess); every 0.05 s:
+        # done, or a process dead?
+        spin_executor(executor, lambda: done() or any(
+            p.poll() is not None for p in procs.values()), timeout=timeout, poll=0.05)
+        dead = [exe for exe, p in procs.items() if p.poll() is not None]
+        assert not dead, {exe: procs[exe].communicate()[0][-3000:] for exe in dead}
         return done()
 
     try:
@@ -61,7 +62,7 @@ def test_killed_regulator_is_replaced_and_the_loop_converges_again(ros_context, 
         procs['plant_node'] = _start('plant_node', [
             '-p', f'duration:={DURATION}', '-p', 'start_delay:=4.0',
             '-p', 'watchdog_period:=0.2'], ros_env)
-        procs['regulator_node'] = _start('regulator_node', [], ros_env)
+        procs['regulator_node'] = _start('regulator_node', NO_DEADLINE, ros_env)
         assert spin_until(lambda: max(monitor.truth, default=-1) >= KILL_AT, 120.0)
         old = procs.pop('regulator_node')
         old.send_signal(signal.SIGKILL)
@@ -71,15 +72,13 @@ def test_killed_regulator_is_replaced_and_the_loop_converges_again(ros_context, 
         stalled = max(monitor.truth)
         spin_until(lambda: False, 0.5)             # no regulator: the plant waits
         assert max(monitor.truth) == stalled
-        procs['regulator_node'] = _start('regulator_node', [], ros_env)
+        procs['regulator_node'] = _start('regulator_node', NO_DEADLINE, ros_env)
         assert spin_until(lambda: n in monitor.truth, 180.0), 'the loop did not finish'
         spin_until(lambda: False, 0.3)
-        for proc in procs.values():
-            proc.send_signal(signal.SIGINT)
-        for exe, proc in procs.items():
-            outputs[exe] = proc.communicate(timeout=30)[0]
-            assert proc.returncode == 0, (exe, proc.returncode, outputs[exe][-3000:])
-            assert 'Traceback' not in outputs[exe], outputs[exe]
+        for exe, (code, out) in sigint_and_collect(procs).items():
+            outputs[exe] = out
+            assert code == 0, f'{exe} exited with {code}:\n{out[-20000:]}'
+            assert 'Traceback' not in out, out
     finally:
         for proc in procs.values():
             if proc.poll() is None:
@@ -94,7 +93,10 @@ def test_killed_regulator_is_replaced_and_the_loop_converges_again(ros_context, 
     assert k_r == stalled >= KILL_AT        # the step the plant waited at (re-published)
     assert 'no progress at step' in outputs['plant_node']      # the watchdog re-published
     ks, err = monitor.attitude_error()
-    assert ks[-1] == n and len(ks) >= 0.95 * (n + 1)
+    # Observed steps in every 5 s of simulated time (the monitor may miss some: see
+    # test_multiprocess), up to step n.
+    missing = sorted(set(range(n // WINDOW + 1)) - set((ks // WINDOW).tolist()))
+    assert ks[-1] == n and not missing, (len(ks), [w * WINDOW for w in missing])
     sc = config.load_scenario(BACKSTEPPING)
     sim = simulate_faults(sc, FaultModel(restart_steps=(k_r,)), duration=DURATION)
     diff = float(np.max(np.abs(err - sim.trajectory.metrics['attitude_error'][ks])))

@@ -191,14 +191,15 @@ def test_realtime_mode_runs_on_timers(ros_context, executor):
         while time.monotonic() - start < 20.0 and (
                 reg.steps_done < 30 or plant.k < 100 or exo.k < 100):
             executor.spin_once(timeout_sec=0.01)
-        elapsed = time.monotonic() - start
         assert reg.steps_done >= 30 and reg.rejected == 0, (reg.steps_done, reg.stale)
         assert np.all(np.isfinite(reg.last_command))
-        # The plant and the exosystem follow the wall clock, counting skipped periods.
-        for node in (plant, exo):
-            assert node.k <= elapsed / 0.01 + 1
+        # The plant and the exosystem step only on their timers: each tick after the first
+        # is one period on plus the periods the ticker found skipped (the ticker's own
+        # test feeds it known tick times; bench_ros_realtime measures the timing).
+        for node, per_period in ((plant, plant.imu_per_period), (exo, 1)):
             assert node.k >= 100
-            assert node.ticker.ticks + node.ticker.missed >= node.k
+            periods = node.ticker.ticks - 1 + node.ticker.missed
+            assert node.k == periods // per_period, (node.get_name(), node.k, periods)
     finally:
         for node in nodes:
             node.destroy_node()

@@ -11,7 +11,9 @@ after logging its shutdown line.
 Horizon 100 s of simulated time (10 000 lockstep steps, ~30 s here): the sampled-data loop
 takes tr(I - R_e) from 3.9 to at most 3e-3 over [90 s, 100 s] and 5e-4 at 100 s (simulator
 with the default linear command prediction; 1e-6 by 300 s), and the lockstep run over
-processes must equal the simulator to 1e-9.  The vehicle file (config/paper_so3_vehicle.yaml:
+processes must equal the simulator to 1e-9 at every step the monitor sees (some in every 5 s
+of simulated time; the regulator's lockstep deadline at its maximum, so that nothing depends
+on how the machine schedules the processes).  The vehicle file (config/paper_so3_vehicle.yaml:
 estimator attitude, biased gyro, disturbance torque and its estimate) runs unchanged, and
 an outside observer of ground truth and reference sees tr(I - R_e) fall below 1e-3 within
 100 s (the issue's target; 43.5 s here, with the transient's later swings under 3e-3).
@@ -19,6 +21,7 @@ an outside observer of ground truth and reference sees tr(I - R_e) fall below 1e
 
 import os
 from pathlib import Path
+import shutil
 import signal
 import subprocess
 import sys
@@ -28,7 +31,7 @@ import numpy as np
 import pytest
 
 from lie_regulator_ros import config
-from lie_regulator_ros.nodes.common import make_executor, StepClock
+from lie_regulator_ros.nodes.common import make_executor, spin_until, StepClock
 from lie_regulator_ros.nodes.demo import LoopMonitor
 from lie_regulator_ros.sim.closed_loop import simulate
 
@@ -40,6 +43,13 @@ CONFIGURATIONS = {'three_processes': EXECUTABLES, 'one_process': ('closed_loop_n
 DURATION = 100.0
 VEHICLE = REPO / 'config' / 'paper_so3_vehicle.yaml'
 FILES = {'paper': BACKSTEPPING, 'vehicle': VEHICLE}
+#: Regulator, lockstep: decide a step with the inputs at hand only after this many wall s
+#: (the maximum).  Nothing is lost here (reliable QoS), but at the default 0.1 s a process
+#: the loaded machine stalls that long made the regulator decide a step early, and the run
+#: left the simulator (test_faults_loop.py tests the deadline itself).
+NO_DEADLINE = ['-p', 'lockstep_deadline:=60.0']
+#: Steps (5 s of simulated time) in each of which the monitor must have seen a step.
+WINDOW = 500
 
 
 def _command(exe):
@@ -49,10 +59,51 @@ def _command(exe):
     return [sys.executable, '-m', f'lie_regulator_ros.nodes.{exe}']
 
 
+def sigint_and_collect(procs, timeout=30.0):
+    """
+    SIGINT every process at once; return {exe: (exit code, output)} once all are out.
+
+    A process still running `timeout` s after the SIGINT (a hang: a clean exit takes
+    about a second, bench/bench_shutdown.py) gets its native stacks taken by gdb (if
+    installed and allowed), then SIGABRT: the EventsExecutor enabled faulthandler, which
+    prints every thread's Python stack.  Its output then shows where the shutdown stood,
+    after run_node's stages ('stopping', 'executor shut down', ...).
+    """
+    for proc in procs.values():
+        proc.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    results = {}
+    for exe, proc in procs.items():
+        try:
+            out = proc.communicate(timeout=max(0.1, deadline - time.monotonic()))[0]
+        except subprocess.TimeoutExpired:
+            stacks = _native_stacks(proc.pid)
+            proc.send_signal(signal.SIGABRT)
+            try:
+                out = proc.communicate(timeout=10.0)[0]
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out = proc.communicate()[0]
+            out += (f'\n[test] {exe} still running {timeout:g} s after SIGINT: native stacks '
+                    f'then SIGABRT\n{stacks}')
+        results[exe] = (proc.returncode, out)
+    return results
+
+
+def _native_stacks(pid):
+    gdb = shutil.which('gdb')
+    if gdb is None:
+        return '(no gdb for native stacks)'
+    try:
+        done = subprocess.run([gdb, '-p', str(pid), '-batch', '-ex', 'thread apply all bt'],
+                              capture_output=True, text=True, timeout=120)
+    except subprocess.TimeoutExpired:
+        return '(gdb timed out)'
+    lines = [line for line in done.stdout.splitlines() if line.startswith(('Thread', '#'))]
+    return '\n'.join(lines) or done.stderr[-2000:]
+
+
 @pytest.mark.slow
-# Three DDS processes on a loaded 2-core machine: one rerun absorbs a rare slow shutdown
-# (seen once in CI: a regulator_node not out 30 s after SIGINT); a real failure fails twice.
-@pytest.mark.flaky(reruns=1, reruns_delay=2)
 @pytest.mark.parametrize('scenario', FILES)
 @pytest.mark.parametrize('configuration', CONFIGURATIONS)
 def test_processes_converge_and_exit_cleanly(ros_context, ros_env, configuration, scenario):
@@ -69,34 +120,37 @@ def test_processes_converge_and_exit_cleanly(ros_context, ros_env, configuration
             if exe in ('plant_node', 'closed_loop_node'):
                 # start_delay: the monitor in this process may be discovered last.
                 args += ['-p', f'duration:={DURATION}', '-p', 'start_delay:=4.0']
+            if exe in ('regulator_node', 'closed_loop_node'):
+                args += NO_DEADLINE
             procs[exe] = subprocess.Popen(args, env=ros_env, cwd=REPO,
                                           stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                           stderr=subprocess.STDOUT, text=True)
         start = time.monotonic()
-        first = None
-        # truth (plant) and reference (exosystem) come from different processes: wait for both
-        while (n not in monitor.truth or n not in monitor.reference) \
-                and time.monotonic() - start < 240.0:
-            executor.spin_once(timeout_sec=0.1)
-            if first is None and monitor.truth:
-                first = time.monotonic()
-            dead = [exe for exe, p in procs.items() if p.poll() is not None]
-            assert not dead, {exe: procs[exe].communicate()[0] for exe in dead}
-        assert first is not None, 'no step observed'
-        loop_s = time.monotonic() - first
-        print(f'startup {first - start:.1f} s, {len(monitor.truth)} steps in {loop_s:.1f} s '
+        first = []
+
+        def finished_or_dead():
+            if not first and monitor.truth:
+                first.append(time.monotonic())
+            # truth (plant) and reference (exosystem) come from different processes
+            return (n in monitor.truth and n in monitor.reference) or any(
+                p.poll() is not None for p in procs.values())
+
+        # The executor's own loop takes the messages, done() every 0.1 s (a spin_once per
+        # message doubled this observer's cost, and a starved observer misses steps).
+        spin_until(executor, finished_or_dead, timeout=240.0, poll=0.1)
+        dead = [exe for exe, p in procs.items() if p.poll() is not None]
+        assert not dead, {exe: procs[exe].communicate()[0] for exe in dead}
+        assert first, 'no step observed'
+        loop_s = time.monotonic() - first[0]
+        print(f'startup {first[0] - start:.1f} s, {len(monitor.truth)} steps in {loop_s:.1f} s '
               f'({len(monitor.truth) / loop_s:.0f} steps/s)')
         assert n in monitor.truth and n in monitor.reference, 'the loop did not finish'
-        # Let the last messages in, then stop everything with SIGINT.
-        end = time.monotonic() + 0.3
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-        for proc in procs.values():
-            proc.send_signal(signal.SIGINT)
-        outputs = {exe: proc.communicate(timeout=30)[0] for exe, proc in procs.items()}
-        for exe, proc in procs.items():
-            assert proc.returncode == 0, (exe, proc.returncode, outputs[exe])
-            assert 'Traceback' not in outputs[exe], outputs[exe]
+        spin_until(executor, lambda: False, timeout=0.3)     # the last messages in
+        outputs = {}
+        for exe, (code, out) in sigint_and_collect(procs).items():
+            outputs[exe] = out
+            assert code == 0, f'{exe} exited with {code}:\n{out[-20000:]}'
+            assert 'Traceback' not in out, out
         plant_out = outputs['plant_node' if 'plant_node' in outputs else 'closed_loop_node']
         assert f'plant: finished after {n} steps' in plant_out
         assert f'plant: {n} steps' in plant_out     # logged by destroy_node
@@ -109,11 +163,15 @@ def test_processes_converge_and_exit_cleanly(ros_context, ros_env, configuration
         monitor.destroy_node()
 
     ks, err = monitor.attitude_error()
-    # Three processes: late discovery may miss a few.  One process runs at 3-5 k steps/s,
-    # faster than this Python monitor takes messages: the publishers' reliable keep_last 10
-    # histories then overwrite what it has not acknowledged (7 % lost in a CI run).
-    share = 0.95 if configuration == 'three_processes' else 0.5
-    assert len(ks) >= share * (n + 1) and ks[-1] == n, (len(ks), n)
+    # The monitor, a Python subscriber here, misses steps when it cannot keep up: the
+    # publishers' reliable keep_last 10 histories then overwrite what it has not
+    # acknowledged (one process runs at 3-5 k steps/s; a loaded 2-core machine starved it of
+    # half a three-process run).  The comparison needs the whole horizon, not every step:
+    # observed steps in every 5 s of simulated time, up to step n (the start: below).
+    print(f'observed {len(ks)} of {n + 1} steps')
+    missing = sorted(set(range(n // WINDOW + 1)) - set((ks // WINDOW).tolist()))
+    unseen = [(w * WINDOW, w * WINDOW + WINDOW - 1) for w in missing]
+    assert ks[-1] == n and not unseen, (len(ks), unseen)
     sim = simulate(config.load_scenario(params_file), mode='sampled', duration=DURATION)
     print(f"max |ROS - simulator| of tr(I - R_e): "
           f"{np.max(np.abs(err - sim.metrics['attitude_error'][ks])):.1e}")
