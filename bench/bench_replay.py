@@ -148,7 +148,7 @@ def time_replay(bag: Path, rate: float, domain: int,
     from rclpy.task import Future
     from lie_regulator_ros.tools.replay import BagPlayer
     from lie_regulator_ros.bag.rostypes import import_message_type
-    from lie_regulator_ros.nodes.common import make_executor
+    from lie_regulator_ros.nodes.process import make_executor
     saved = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
     if sink is None:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'

@@ -193,7 +193,7 @@ class NullRecorder:
         """Return the rclpy node (a plain Node with the subscriptions)."""
         from rclpy.node import Node
         from lie_regulator_ros.bag import qos as qos_mod
-        from lie_regulator_ros.nodes.common import MessageInfoCallback
+        from lie_regulator_ros.nodes.messages import MessageInfoCallback
         node = Node('null_recorder', context=context)
         topics = {}
         for n in nodes:

@@ -178,7 +178,7 @@ def make_monitor(context: Any) -> Any:
     from rclpy.qos import ReliabilityPolicy
     from sensor_msgs.msg import Imu
 
-    from lie_regulator_ros.nodes.common import MessageInfoCallback
+    from lie_regulator_ros.nodes.messages import MessageInfoCallback
 
     class Monitor(Node):
         def __init__(self) -> None:
@@ -292,7 +292,7 @@ def run_rate(hz: int, dt: float, domain: int, window_s: float,
     import rclpy
     from rclpy.context import Context
     from rclpy.task import Future
-    from lie_regulator_ros.nodes.common import make_executor
+    from lie_regulator_ros.nodes.process import make_executor
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1',
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)

@@ -1,7 +1,7 @@
 """
 Benchmark: how fast spin_until (run_node's loop) ends, and how fast the executables exit.
 
-The unit tests of :func:`lie_regulator_ros.nodes.common.spin_until` check which callbacks
+The unit tests of :func:`lie_regulator_ros.nodes.process.spin_until` check which callbacks
 ran before it returned, on a stepped clock; the wall times live here.  In one process, per
 executor ('events', 'single'), repeated:
 
@@ -46,8 +46,8 @@ def _spin_until_times(kind: str, reps: int) -> dict:
     from rclpy.task import Future
     from std_msgs.msg import Int64
 
-    from lie_regulator_ros.nodes.common import make_executor
-    from lie_regulator_ros.nodes.common import spin_until
+    from lie_regulator_ros.nodes.process import make_executor
+    from lie_regulator_ros.nodes.process import spin_until
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=DOMAIN_INPROC)

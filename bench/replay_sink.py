@@ -27,7 +27,7 @@ def main(argv: list) -> int:
     from lie_regulator_ros.bag.reader import BagReader
     from lie_regulator_ros.tools.replay import CLOCK_TOPIC
     from lie_regulator_ros.bag.rostypes import import_message_type
-    from lie_regulator_ros.nodes.common import make_executor
+    from lie_regulator_ros.nodes.process import make_executor
 
     topics = BagReader(argv[0]).topics
     context = rclpy.Context()

@@ -68,7 +68,7 @@ from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64MultiArray
 from std_msgs.msg import MultiArrayDimension
 
-from lie_regulator_ros.nodes.common import make_executor as package_make_executor
+from lie_regulator_ros.nodes.process import make_executor as package_make_executor
 
 NS = 1_000_000_000
 #: Executors tried by the benchmark (names as in the report).

@@ -22,7 +22,7 @@ from typing import Optional, Sequence
 from rclpy.context import Context
 from rclpy.node import Node
 
-from .common import run_node
+from .process import run_node
 from .exosystem_node import ExosystemNode
 from .plant_node import PlantNode
 from .regulator_node import RegulatorNode

@@ -48,13 +48,13 @@ from sensor_msgs.msg import Imu
 
 from .. import config
 from . import cdr
-from .common import direction_topic
-from .common import LOCKSTEP
-from .common import LoopNode
+from .messages import direction_topic
+from .timing import LOCKSTEP
+from .loop_node import LoopNode
 from ..lie.so3 import quaternion_to_matrix
-from .common import run_node
-from .common import sensor_qos
-from .common import WORLD_FRAME
+from .process import run_node
+from .qos import sensor_qos
+from .messages import WORLD_FRAME
 
 #: A quaternion whose norm differs from 1 by more than this fraction is rejected.
 QUATERNION_TOLERANCE = 0.05

@@ -31,16 +31,16 @@ from .. import config
 from .. import lie
 from ..sim.components import ReferenceGenerator, ReferenceState
 from . import cdr
-from .common import direction_topic
-from .common import lockstep_qos
-from .common import LOCKSTEP
-from .common import LoopNode
+from .messages import direction_topic
+from .qos import lockstep_qos
+from .timing import LOCKSTEP
+from .loop_node import LoopNode
 from ..lie.so3 import matrix_to_quaternion
-from .common import RealtimeTicker
-from .common import run_node
-from .common import sensor_qos
-from .common import stamp_to_ns
-from .common import WORLD_FRAME
+from .timing import RealtimeTicker
+from .process import run_node
+from .qos import sensor_qos
+from .timing import stamp_to_ns
+from .messages import WORLD_FRAME
 
 
 class ExosystemNode(LoopNode):

@@ -29,10 +29,10 @@ from ..sim.faults import drops_message
 from ..sim.faults import FaultModel
 from ..sim.faults import Message
 from ..sim.faults import message_normal
-from .common import make_executor
-from .common import set_vector3
-from .common import spin_until
-from .common import vector3
+from .process import make_executor
+from .messages import set_vector3
+from .process import spin_until
+from .messages import vector3
 from .demo import LoopMonitor
 from .demo import publishers_matched
 from .exosystem_node import ExosystemNode

@@ -45,18 +45,18 @@ from ..sim.components import PlantState, SampledPlant
 from ..sim.plant_timing import CommandTimeout, StartDelay
 from ..sim.sensors import SensorErrors
 from . import cdr
-from .common import BODY_FRAME
-from .common import command_qos
-from .common import direction_topic
-from .common import lockstep_qos
-from .common import LOCKSTEP
-from .common import LoopNode
+from .messages import BODY_FRAME
+from .qos import command_qos
+from .messages import direction_topic
+from .qos import lockstep_qos
+from .timing import LOCKSTEP
+from .loop_node import LoopNode
 from ..lie.so3 import matrix_to_quaternion
-from .common import RealtimeTicker
-from .common import run_node
-from .common import sensor_qos
-from .common import Throttle
-from .common import WORLD_FRAME
+from .timing import RealtimeTicker
+from .process import run_node
+from .qos import sensor_qos
+from .timing import Throttle
+from .messages import WORLD_FRAME
 
 #: Plant model -> (command topic, message type, reader of its vector).
 COMMAND_TOPICS = {'rigid_body': ('command/torque', WrenchStamped, cdr.READ_TORQUE),

@@ -38,9 +38,19 @@ from ..control.regulator import VELOCITY_KEY
 from ..control.regulator_loop import imu_samples, input_specs, RegulatorLoop, startup_summary
 from ..control.supervision import LoopSupervisor
 from . import cdr
-from .common import command_qos, direction_topic, LOCKSTEP, LoopNode, monitor_qos
-from .common import NodeConfigError, ns_to_stamp, RealtimeTicker, run_node
-from .common import runtime_parameter_check, sensor_qos, stamp_to_ns, WORLD_FRAME
+from .loop_node import LoopNode
+from .messages import direction_topic
+from .qos import command_qos
+from .qos import monitor_qos
+from .timing import LOCKSTEP
+from .parameters import NodeConfigError
+from .process import run_node
+from .timing import ns_to_stamp
+from .timing import RealtimeTicker
+from .messages import WORLD_FRAME
+from .parameters import runtime_parameter_check
+from .qos import sensor_qos
+from .timing import stamp_to_ns
 
 METRICS_LABEL = 'cost,rate_error_norm,command_norm'
 #: Regulator mode -> (command topic, message type).

@@ -225,7 +225,7 @@ def test_other_executors(tmp_path, ros_context, spin_until, kind):
 def test_a_queued_burst_is_recorded_whole_and_in_order(tmp_path, ros_context, spin_until,
                                                        kind):
     """Messages queued while nobody spins are all taken later, one callback per message."""
-    from lie_regulator_ros.nodes.common import make_executor
+    from lie_regulator_ros.nodes.process import make_executor
     from rclpy.qos import HistoryPolicy
     executor = make_executor(ros_context, kind)
     node = rclpy.create_node('publishers', context=ros_context)

@@ -175,7 +175,7 @@ def test_help_and_bad_parameter(tmp_path, ros_env):
 BURST_SCRIPT = """
 import sys
 from lie_regulator_ros.nodes import recorder_node
-from lie_regulator_ros.nodes.common import make_executor
+from lie_regulator_ros.nodes.process import make_executor
 if sys.argv[2] == 'raise':
     recorder_node.configure_fastdds_reader_limits()
 import rclpy

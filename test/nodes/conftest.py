@@ -22,7 +22,7 @@ def ros_context(ros_domain_id):
 @pytest.fixture
 def executor(ros_context):
     """Yield an EventsExecutor of the test context (the nodes' default); shut down after."""
-    from lie_regulator_ros.nodes.common import make_executor
+    from lie_regulator_ros.nodes.process import make_executor
     ex = make_executor(ros_context, 'events')
     yield ex
     ex.shutdown(timeout_sec=1.0)

@@ -20,7 +20,8 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 
-from lie_regulator_ros.nodes.common import ns_to_stamp, vector3
+from lie_regulator_ros.nodes.messages import vector3
+from lie_regulator_ros.nodes.timing import ns_to_stamp
 from lie_regulator_ros.nodes.regulator_node import RegulatorNode
 
 from .conftest import BACKSTEPPING, KINEMATIC, REPO

@@ -22,7 +22,8 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 
-from lie_regulator_ros.nodes.common import make_executor, NodeConfigError
+from lie_regulator_ros.nodes.parameters import NodeConfigError
+from lie_regulator_ros.nodes.process import make_executor
 from lie_regulator_ros.nodes.regulator_node import RegulatorNode
 
 from .conftest import BACKSTEPPING, REPO

@@ -31,7 +31,9 @@ import numpy as np
 import pytest
 
 from lie_regulator_ros import config
-from lie_regulator_ros.nodes.common import make_executor, spin_until, StepClock
+from lie_regulator_ros.nodes.process import make_executor
+from lie_regulator_ros.nodes.process import spin_until
+from lie_regulator_ros.nodes.timing import StepClock
 from lie_regulator_ros.nodes.demo import LoopMonitor
 from lie_regulator_ros.sim.closed_loop import simulate
 

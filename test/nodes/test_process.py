@@ -1,5 +1,5 @@
 """
-nodes.common helpers of the executables: spin_until and the real-time RealtimeTicker.
+The executables' helpers: nodes.process.spin_until and nodes.timing.RealtimeTicker.
 
 spin_until runs the executor's own loop between checks of done() (every `poll` s or when
 the `wake` future completes), with both executors.  Its timeout is read from the monotonic
@@ -12,13 +12,18 @@ one period on, not a repeat; a tick whole periods behind the least late grid cou
 periods as missed.
 """
 
+import subprocess
+import sys
+import time
+
 import pytest
 import rclpy
 from rclpy.task import Future
 
-from lie_regulator_ros.nodes.common import make_executor
-from lie_regulator_ros.nodes.common import RealtimeTicker
-from lie_regulator_ros.nodes.common import spin_until
+from lie_regulator_ros.nodes.process import close
+from lie_regulator_ros.nodes.process import make_executor
+from lie_regulator_ros.nodes.process import spin_until
+from lie_regulator_ros.nodes.timing import RealtimeTicker
 
 TICK = 2.0 ** -7        # s of the stepped clock per timer tick (binary fractions: exact sums)
 ECHO = 2.0 ** -10       # s of the stepped clock per echoed message
@@ -136,3 +141,43 @@ def test_realtime_ticker_anchors_the_grid_at_the_least_late_tick():
     assert k == 8 and ticker.missed == 2
     assert ticker.ticks == 7
     assert abs(ticker.max_late_s - 0.0008) < 1e-9       # the 0.9 ms tick, 0.8 ms past grid
+
+
+HUNG_TEARDOWN = '''
+import threading
+import rclpy
+from rclpy.context import Context
+from rclpy.node import Node
+from lie_regulator_ros.nodes.process import close
+
+
+class Stuck(Node):
+    def destroy_node(self):
+        threading.Event().wait()        # blocks forever, as the rcl teardown once did
+        super().destroy_node()
+
+
+context = Context()
+rclpy.init(context=context)
+close(None, [Stuck('stuck', context=context)], context, print, grace=1.0)
+print('close returned')
+'''
+
+
+def test_close_watchdog_ends_a_hung_teardown_with_stacks(ros_env):
+    # A teardown that never returns: past `grace` the process prints every thread's stack
+    # and exits with status 1 instead of hanging.
+    done = subprocess.run([sys.executable, '-c', HUNG_TEARDOWN], env=ros_env, timeout=120,
+                          stdin=subprocess.DEVNULL, capture_output=True, text=True)
+    assert done.returncode == 1, (done.returncode, done.stdout, done.stderr)
+    assert 'close returned' not in done.stdout and 'nodes destroyed' not in done.stdout
+    assert 'Timeout' in done.stderr and 'in destroy_node' in done.stderr, done.stderr
+
+
+def test_close_without_a_hang_reports_every_stage(ros_context):
+    # The watchdog is cancelled on return: this process (pytest) lives on.
+    node = rclpy.create_node('close_probe', context=ros_context)
+    stages = []
+    close(make_executor(ros_context, 'single'), [node], ros_context, stages.append, grace=1.0)
+    assert stages == ['executor shut down', 'nodes destroyed', 'context shut down']
+    time.sleep(1.5)         # past the grace: the cancelled watchdog must not fire

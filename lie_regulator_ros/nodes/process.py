@@ -1,0 +1,233 @@
+"""
+One process's ROS life: its executor, spinning until asked to stop, signals and teardown.
+
+:func:`run_node` is the ``main()`` of the executables (``--help`` without ROS, a clean exit
+on SIGINT/SIGTERM); the demo, the recorder and the replay tools use its pieces
+(:func:`make_executor`, :func:`spin_until`, :class:`SignalStop`, :func:`close`).
+"""
+
+import argparse
+import faulthandler
+import signal
+import sys
+import threading
+import time
+from typing import Any, Callable, Optional, Sequence, Union
+
+import rclpy
+from rclpy.clock import Clock
+from rclpy.clock import ClockType
+from rclpy.context import Context
+from rclpy.executors import Executor
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+
+from .. import config
+from .parameters import NodeConfigError
+from .parameters import parameter_help
+
+EXECUTORS = ('events', 'single')
+#: Executor used by the executables and the demo (the faster one, see docs/nodes.md).
+DEFAULT_EXECUTOR = 'events'
+
+
+def make_executor(context: Context, kind: str = DEFAULT_EXECUTOR) -> Executor:
+    """Return an 'events' (rclpy.experimental.EventsExecutor) or 'single' executor."""
+    if kind == 'events':
+        try:
+            sys.stderr.fileno()
+        except (AttributeError, OSError, ValueError):
+            # EventsExecutor() calls faulthandler.enable(), which needs a real stderr file
+            # (not so under pytest's capture): give it the process's stderr meanwhile.
+            saved, sys.stderr = sys.stderr, sys.__stderr__
+            try:
+                return EventsExecutor(context=context)
+            finally:
+                sys.stderr = saved
+        return EventsExecutor(context=context)
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f'executor: must be one of {", ".join(EXECUTORS)}, got {kind!r}')
+
+
+def spin_until(executor: Executor, done: Callable[[], bool], timeout: Optional[float] = None,
+               poll: float = 0.1, wake: Optional[Future] = None) -> bool:
+    """
+    Spin `executor` until done() or `timeout` seconds (wall) pass; return done().
+
+    The executor runs its own loop (``spin_until_future_complete``) instead of one
+    Python-level ``spin_once`` per event, whose cost matters at 1 kHz (docs/nodes.md).  A
+    steady-clock timer on the
+    executor's first node checks done() every `poll` s, and the future `wake` (if given)
+    ends the spin when it completes: rclpy 7.1's EventsExecutor does not return at the
+    timeout of ``spin_until_future_complete`` while events keep coming, so neither a
+    deadline nor a stop request can rely on that timeout.
+    """
+    deadline = None if timeout is None else time.monotonic() + timeout
+    if done():
+        return True
+    finished = Future()
+
+    def check(*_args: Any) -> None:
+        late = deadline is not None and time.monotonic() >= deadline
+        if not finished.done() and (late or done()):
+            finished.set_result(True)
+
+    def woken(_future: Future) -> None:
+        if not finished.done():
+            finished.set_result(True)
+
+    nodes = executor.get_nodes()
+    timer = (nodes[0].create_timer(poll, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+             if nodes else None)
+    if wake is not None:
+        wake.add_done_callback(woken)
+    try:
+        while not finished.done():
+            left = poll if deadline is None else min(poll, deadline - time.monotonic())
+            if left > 0.0:
+                executor.spin_until_future_complete(finished, timeout_sec=left)
+            check()
+    finally:
+        if timer is not None:
+            nodes[0].destroy_timer(timer)
+        if wake is not None:
+            wake.remove_done_callback(woken)
+    return done()
+
+
+class SignalStop:
+    """
+    SIGINT/SIGTERM set :attr:`signum` instead of raising inside a callback (a context manager).
+
+    Installed only in the main thread (signal handlers cannot be set elsewhere); the loop
+    checks the flag between two spins, so the last step completes and the bag is closed.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        """Start with no signal received."""
+        self.signum: Optional[int] = None
+        self._previous: dict[int, Any] = {}
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.signum = signum
+
+    def __enter__(self) -> 'SignalStop':
+        """Install the handlers (main thread only)."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Restore the previous handlers."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+    def is_set(self) -> bool:
+        """Return whether SIGINT or SIGTERM has come."""
+        return self.signum is not None
+
+
+#: Seconds a process's ROS teardown (executor, nodes, context) may take.  Past them the
+#: process prints every thread's stack to stderr and exits with status 1 instead of hanging:
+#: a teardown blocked inside rclpy/Fast DDS was seen once in about 700 SIGINTs here
+#: (docs/nodes.md, "Shutdown"); a clean one takes well under a second.
+TEARDOWN_GRACE_S = 20.0
+
+
+def close(executor: Optional[Executor], nodes: Sequence[Node], context: Context,
+          say: Optional[Callable[[str], None]] = None,
+          grace: Optional[float] = TEARDOWN_GRACE_S) -> None:
+    """
+    Shut a process's ROS side down: the executor, then the nodes (last first), the context.
+
+    Each stage runs even if an earlier one was skipped (executor None); a node that failed
+    in its constructor is not in `nodes`.  say(stage), if given, reports each stage done
+    ('executor shut down', 'nodes destroyed', 'context shut down'), so that a shutdown
+    that hangs shows where.  A watchdog (faulthandler) runs meanwhile: if the stages take
+    longer than `grace` s (None: no watchdog), every thread's stack goes to the process's
+    stderr and the process exits with status 1, so that neither a launch file nor a test
+    waits for it forever.
+    """
+    report = say or (lambda stage: None)
+    watched = grace is not None and _arm_watchdog(grace)
+    try:
+        if executor is not None:
+            if not executor.shutdown(timeout_sec=1.0):
+                report('executor: callbacks still running after 1 s')
+            report('executor shut down')
+        for node in reversed(list(nodes)):
+            node.destroy_node()
+        report('nodes destroyed')
+        rclpy.try_shutdown(context=context)
+        report('context shut down')
+    finally:
+        if watched:
+            faulthandler.cancel_dump_traceback_later()
+
+
+def _arm_watchdog(grace: float) -> bool:
+    """Start faulthandler's dump-and-exit timer on the process's stderr; False if none."""
+    stream = sys.__stderr__
+    try:
+        stream.fileno()
+    except (AttributeError, OSError, ValueError):
+        return False
+    faulthandler.dump_traceback_later(grace, exit=True, file=stream)
+    return True
+
+
+def run_node(prog: str, description: str, section: Union[str, Sequence[str]],
+             factory: Callable[[Context], Union[Node, Sequence[Node]]],
+             args: Optional[Sequence[str]] = None) -> int:
+    """
+    Run one node (or several on one executor) as an executable until SIGINT/SIGTERM.
+
+    Returns the exit code.  `args` are the command-line arguments without the program name
+    (default sys.argv[1:]); everything from ``--ros-args`` on goes to ROS (every node of
+    the process reads it, each its own params-file section).  ``--help`` prints the usage
+    and the parameters of `section` (a section or a list of them) and returns 0 without
+    initialising ROS.  A bad parameter prints '<prog>: error: <section.name: reason>' and
+    returns 2; a clean shutdown returns 0.
+    """
+    sections = (section,) if isinstance(section, str) else tuple(section)
+    argv = list(sys.argv[1:] if args is None else args)
+    ros_start = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=parameter_help((config.SHARED, *sections)) + '\n\nExample: ' + prog
+        + ' --ros-args --params-file config/paper_so3_backstepping.yaml')
+    parser.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
+                        help=f'rclpy executor (default {DEFAULT_EXECUTOR})')
+    options = parser.parse_args(argv[:ros_start])
+
+    context = Context()
+    nodes: list[Node] = []
+    executor = None
+    with SignalStop() as stop:
+        try:
+            rclpy.init(args=[prog] + argv[ros_start:], context=context,
+                       signal_handler_options=SignalHandlerOptions.NO)
+            try:
+                made = factory(context)
+            except NodeConfigError as err:
+                print(f'{prog}: error: {err}', file=sys.stderr)
+                return 2
+            nodes = [made] if isinstance(made, Node) else list(made)
+            executor = make_executor(context, options.executor)
+            for node in nodes:
+                executor.add_node(node)
+            spin_until(executor, lambda: stop.is_set() or not context.ok())
+            # Stages on stderr, so that a shutdown that hangs shows where.
+            print(f'{prog}: stopping', file=sys.stderr, flush=True)
+            return 0
+        finally:
+            close(executor, nodes, context,
+                  lambda stage: print(f'{prog}: {stage}', file=sys.stderr, flush=True))
