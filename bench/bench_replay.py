@@ -146,9 +146,9 @@ def time_replay(bag: Path, rate: float, domain: int,
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.task import Future
-    from lie_regulator_ros.tools.replay import BagPlayer
     from lie_regulator_ros.bag.rostypes import import_message_type
     from lie_regulator_ros.nodes.process import make_executor
+    from lie_regulator_ros.tools.replay import BagPlayer
     saved = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
     if sink is None:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
@@ -258,7 +258,7 @@ def run(quick: bool) -> dict:
         print(f'[{NAME}] {msg}', flush=True)
 
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    from lie_regulator_ros.nodes.recorder_node import configure_fastdds_reader_limits
+    from lie_regulator_ros.bag.recording import configure_fastdds_reader_limits
     configure_fastdds_reader_limits()        # the sink's keep_all history holds a whole run
     domain = int(os.environ.get('ROS_DOMAIN_ID', DEFAULT_DOMAIN))
     sim_s = 3.0 if quick else DEMO_SIM_S

@@ -383,7 +383,7 @@ def alternating_recorder(warmup_s: float, window_s: float, windows: int,
 
 def recorder_child(warmup_s: float, window_s: float, reps: int) -> dict:
     """Run in the child: loop with and without the recorder, interleaved (same process)."""
-    from lie_regulator_ros.nodes.recorder_node import configure_fastdds_reader_limits
+    from lie_regulator_ros.bag.recording import configure_fastdds_reader_limits
     profile = configure_fastdds_reader_limits()
     runs = []
     with tempfile.TemporaryDirectory(prefix='bench_ros_rec_') as tmp:

@@ -20,14 +20,14 @@ QUIET_S = 1.0
 def main(argv: list) -> int:
     """Run the sink for the bag argv[0] until 'quit' on stdin."""
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    from lie_regulator_ros.nodes.recorder_node import configure_fastdds_reader_limits
+    from lie_regulator_ros.bag.recording import configure_fastdds_reader_limits
     configure_fastdds_reader_limits()         # a keep_all history may hold a whole run
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from lie_regulator_ros.bag.reader import BagReader
-    from lie_regulator_ros.tools.replay import CLOCK_TOPIC
     from lie_regulator_ros.bag.rostypes import import_message_type
     from lie_regulator_ros.nodes.process import make_executor
+    from lie_regulator_ros.tools.replay import CLOCK_TOPIC
 
     topics = BagReader(argv[0]).topics
     context = rclpy.Context()

@@ -22,9 +22,9 @@ from typing import Optional, Sequence
 from rclpy.context import Context
 from rclpy.node import Node
 
-from .process import run_node
 from .exosystem_node import ExosystemNode
 from .plant_node import PlantNode
+from .process import run_node
 from .regulator_node import RegulatorNode
 
 NODE_CLASSES = (ExosystemNode, PlantNode, RegulatorNode)

@@ -10,8 +10,9 @@ the demo prints a summary (final attitude error tr(I - R_e) from the ground-trut
 run directory (default ``runs/<UTC timestamp>/``; the bag is its ``bag/`` subdirectory).
 
 Recording: the Fast DDS reader limits are raised before ``rclpy.init``
-(:func:`.recorder_node.configure_fastdds_reader_limits`) so that the in-process recorder
-loses nothing, and the scenario (params file text, path and overrides) goes into the bag's
+(:func:`lie_regulator_ros.bag.recording.configure_fastdds_reader_limits`) so that the
+in-process recorder loses nothing, and the scenario (params file text, path and
+overrides) goes into the bag's
 ``custom_data`` (:mod:`lie_regulator_ros.bag.loopbag`) for ``lie-regulator plot`` and
 ``lie-regulator replay-regulator``.  SIGINT and SIGTERM stop the loop between two steps
 and close the bag properly (exit code 130 or 143).
@@ -44,26 +45,27 @@ from std_msgs.msg import Float64MultiArray
 
 from .. import config
 from ..bag.loopbag import scenario_custom_data
-from ..scenario_files import default_demo_config
+from ..bag.recording import configure_fastdds_reader_limits
 from ..lie.so3 import quaternion_to_matrix
-from .process import close
+from ..scenario_files import default_demo_config
+from .exosystem_node import ExosystemNode
 from .messages import direction_topic
-from .process import EXECUTORS
-from .qos import lockstep_qos
-from .process import make_executor
 from .messages import MessageInfoCallback
+from .messages import vector3
 from .parameters import NodeConfigError
+from .plant_node import PlantNode
+from .process import close
+from .process import DEFAULT_EXECUTOR
+from .process import EXECUTORS
+from .process import make_executor
 from .process import SignalStop
 from .process import spin_until
-from .timing import StepClock
-from .messages import vector3
-from .exosystem_node import ExosystemNode
-from .plant_node import PlantNode
-from .recorder_node import configure_fastdds_reader_limits
+from .qos import lockstep_qos
 from .recorder_node import Recorder
 from .regulator_node import RegulatorNode
+from .timing import StepClock
 
-DEFAULT_EXECUTOR = 'events'
+
 _IGNORED_TOPICS = ('/rosout', '/parameter_events')
 
 

@@ -47,14 +47,13 @@ import numpy as np
 from sensor_msgs.msg import Imu
 
 from .. import config
-from . import cdr
-from .messages import direction_topic
-from .timing import LOCKSTEP
-from .loop_node import LoopNode
 from ..lie.so3 import quaternion_to_matrix
+from . import cdr
+from .loop_node import LoopNode
+from .messages import direction_topic, WORLD_FRAME
 from .process import run_node
 from .qos import sensor_qos
-from .messages import WORLD_FRAME
+from .timing import LOCKSTEP
 
 #: A quaternion whose norm differs from 1 by more than this fraction is rejected.
 QUATERNION_TOLERANCE = 0.05

@@ -30,17 +30,17 @@ from rosgraph_msgs.msg import Clock
 from .. import config
 from .. import lie
 from ..sim.components import ReferenceGenerator, ReferenceState
-from . import cdr
-from .messages import direction_topic
-from .qos import lockstep_qos
-from .timing import LOCKSTEP
-from .loop_node import LoopNode
 from ..lie.so3 import matrix_to_quaternion
-from .timing import RealtimeTicker
-from .process import run_node
-from .qos import sensor_qos
-from .timing import stamp_to_ns
+from . import cdr
+from .loop_node import LoopNode
+from .messages import direction_topic
 from .messages import WORLD_FRAME
+from .process import run_node
+from .qos import lockstep_qos
+from .qos import sensor_qos
+from .timing import LOCKSTEP
+from .timing import RealtimeTicker
+from .timing import stamp_to_ns
 
 
 class ExosystemNode(LoopNode):

@@ -29,14 +29,14 @@ from ..sim.faults import drops_message
 from ..sim.faults import FaultModel
 from ..sim.faults import Message
 from ..sim.faults import message_normal
-from .process import make_executor
-from .messages import set_vector3
-from .process import spin_until
-from .messages import vector3
 from .demo import LoopMonitor
 from .demo import publishers_matched
 from .exosystem_node import ExosystemNode
+from .messages import set_vector3
+from .messages import vector3
 from .plant_node import PlantNode
+from .process import make_executor
+from .process import spin_until
 from .regulator_node import RegulatorNode
 
 #: rule(step or sequence number, channel) -> True to drop / corrupt that message.

@@ -11,11 +11,12 @@ through :func:`runtime_parameter_check`.
 import array
 import math
 import sys
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
@@ -62,6 +63,60 @@ def descriptor(item: config.ParamSpec, read_only: bool) -> ParameterDescriptor:
             from_value=int(max(item.low, -2**63)), to_value=int(min(item.high, 2**63 - 1)),
             step=0)]
     return desc
+
+
+#: ParameterType of each kind of a plain (non-table) parameter, e.g. the recorder's.
+PARAMETER_TYPES = {'string': ParameterType.PARAMETER_STRING,
+                   'string_array': ParameterType.PARAMETER_STRING_ARRAY,
+                   'double': ParameterType.PARAMETER_DOUBLE,
+                   'integer': ParameterType.PARAMETER_INTEGER,
+                   'bool': ParameterType.PARAMETER_BOOL}
+
+
+def read_only_descriptor(kind: str, description: str, low: Optional[float] = None,
+                         high: Optional[float] = None,
+                         choices: Sequence[str] = ()) -> ParameterDescriptor:
+    """
+    Return a read-only, statically typed ParameterDescriptor (`kind` a PARAMETER_TYPES key).
+
+    A double or integer gets [low, high] as its range, a string its `choices` as the
+    additional constraints; rclpy then refuses a wrong type or an out-of-range value.
+    """
+    desc = ParameterDescriptor(description=description, type=PARAMETER_TYPES[kind],
+                               read_only=True)
+    if kind == 'double' and low is not None:
+        desc.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                        to_value=float(high))]
+    elif kind == 'integer' and low is not None:
+        desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high))]
+    elif choices:
+        desc.additional_constraints = 'one of: ' + ', '.join(choices)
+    return desc
+
+
+def declare_read_only(node: Node, options: Sequence[Any],
+                      error: type = NodeConfigError) -> dict[str, Any]:
+    """
+    Declare read-only parameters on `node`; return {name: value} (overrides applied).
+
+    Each option has name, default, kind (a PARAMETER_TYPES key), description, low, high
+    and choices (e.g. :data:`lie_regulator_ros.bag.recording.OPTIONS`).  A value rclpy
+    refuses (type or range) raises `error` "parameter '<name>': <reason> (allowed: ...)";
+    an unset string array is the option's default.
+    """
+    values: dict[str, Any] = {}
+    for option in options:
+        desc = read_only_descriptor(option.kind, option.description, option.low, option.high,
+                                    option.choices)
+        default = Parameter.Type.STRING_ARRAY if option.kind == 'string_array' \
+            else option.default
+        try:
+            value = node.declare_parameter(option.name, default, desc).value
+        except (ParameterException, TypeError, ValueError) as err:
+            raise error(f"parameter '{option.name}': {err} "
+                        f'(allowed: {option.description})') from None
+        values[option.name] = list(option.default) if value is None else value
+    return values
 
 
 def declare_table_parameters(node: Node, section: str) -> dict[str, Any]:

@@ -39,24 +39,17 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
-from .. import config
-from .. import lie
+from .. import config, lie
 from ..sim.components import PlantState, SampledPlant
 from ..sim.plant_timing import CommandTimeout, StartDelay
+from ..lie.so3 import matrix_to_quaternion
 from ..sim.sensors import SensorErrors
 from . import cdr
-from .messages import BODY_FRAME
-from .qos import command_qos
-from .messages import direction_topic
-from .qos import lockstep_qos
-from .timing import LOCKSTEP
 from .loop_node import LoopNode
-from ..lie.so3 import matrix_to_quaternion
-from .timing import RealtimeTicker
+from .messages import BODY_FRAME, direction_topic, WORLD_FRAME
 from .process import run_node
-from .qos import sensor_qos
-from .timing import Throttle
-from .messages import WORLD_FRAME
+from .qos import command_qos, lockstep_qos, sensor_qos
+from .timing import LOCKSTEP, RealtimeTicker, Throttle
 
 #: Plant model -> (command topic, message type, reader of its vector).
 COMMAND_TOPICS = {'rigid_body': ('command/torque', WrenchStamped, cdr.READ_TORQUE),

@@ -99,6 +99,22 @@ def spin_until(executor: Executor, done: Callable[[], bool], timeout: Optional[f
     return done()
 
 
+def drain(executor: Executor, count: Callable[[], int], quiet: float = 0.1,
+          limit: float = 2.0) -> None:
+    """
+    Spin until `quiet` s (wall) pass without count() changing, at most `limit` s.
+
+    Takes the messages already delivered before a process closes (the recorder's last
+    messages after SIGINT: count is its message count).
+    """
+    deadline = time.monotonic() + limit
+    last_count, last_change = count(), time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - last_change < quiet:
+        executor.spin_once(timeout_sec=0.01)
+        if count() != last_count:
+            last_count, last_change = count(), time.monotonic()
+
+
 class SignalStop:
     """
     SIGINT/SIGTERM set :attr:`signum` instead of raising inside a callback (a context manager).

@@ -39,18 +39,11 @@ from ..control.regulator_loop import imu_samples, input_specs, RegulatorLoop, st
 from ..control.supervision import LoopSupervisor
 from . import cdr
 from .loop_node import LoopNode
-from .messages import direction_topic
-from .qos import command_qos
-from .qos import monitor_qos
-from .timing import LOCKSTEP
-from .parameters import NodeConfigError
+from .messages import direction_topic, WORLD_FRAME
+from .parameters import NodeConfigError, runtime_parameter_check
 from .process import run_node
-from .timing import ns_to_stamp
-from .timing import RealtimeTicker
-from .messages import WORLD_FRAME
-from .parameters import runtime_parameter_check
-from .qos import sensor_qos
-from .timing import stamp_to_ns
+from .qos import command_qos, monitor_qos, sensor_qos
+from .timing import LOCKSTEP, ns_to_stamp, RealtimeTicker, stamp_to_ns
 
 METRICS_LABEL = 'cost,rate_error_norm,command_norm'
 #: Regulator mode -> (command topic, message type).
@@ -131,15 +124,11 @@ class RegulatorNode(LoopNode):
             topics[VELOCITY_KEY] = (Vector3Stamped, 'reference/velocity', cdr.READ_VECTOR3)
             topics[ACCELERATION_KEY] = (Vector3Stamped, 'reference/acceleration',
                                         cdr.READ_VECTOR3)
-        self._subs = [
-            self.create_subscription(msg_type, topic,
-                                     lambda data, key=key, read=read: self.on_raw(key, data,
-                                                                                  read),
-                                     qos, raw=True)
-            for key, (msg_type, topic, read) in topics.items()]
+        self._subs = [self.create_subscription(
+            msg_type, topic, lambda data, key=key, read=read: self.on_raw(key, data, read),
+            qos, raw=True) for key, (msg_type, topic, read) in topics.items()]
         topic, self._command_type = COMMAND_TOPICS[mode]
-        self._pub_cmd = self.create_publisher(self._command_type, topic,
-                                              command_qos(self.timing))
+        self._pub_cmd = self.create_publisher(self._command_type, topic, command_qos(self.timing))
         self._pub_delta = (None if self.feedforward else self.create_publisher(
             Float64MultiArray, 'regulator/internal_model', monitor_qos()))
         self._pub_metrics = self.create_publisher(Float64MultiArray, 'regulator/metrics',

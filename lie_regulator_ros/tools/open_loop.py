@@ -54,9 +54,9 @@ from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.bag.rostypes import import_message_type
 from lie_regulator_ros.bag.rostypes import type_hash_string
 from lie_regulator_ros.bag.writer import BagWriter
-from lie_regulator_ros.nodes.process import make_executor
-from lie_regulator_ros.nodes.parameters import NodeConfigError
 from lie_regulator_ros.nodes.messages import vector3
+from lie_regulator_ros.nodes.parameters import NodeConfigError
+from lie_regulator_ros.nodes.process import make_executor
 from lie_regulator_ros.nodes.process import SignalStop
 from lie_regulator_ros.nodes.regulator_node import RegulatorNode
 from lie_regulator_ros.tools.replay import BagPlayer

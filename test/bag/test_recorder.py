@@ -3,8 +3,8 @@
 from geometry_msgs.msg import Vector3Stamped
 from lie_regulator_ros.bag import qos as qos_mod
 from lie_regulator_ros.bag.reader import BagReader
+from lie_regulator_ros.bag.recording import RecorderConfigError
 from lie_regulator_ros.nodes.recorder_node import Recorder
-from lie_regulator_ros.nodes.recorder_node import RecorderConfigError
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import pytest
@@ -166,12 +166,13 @@ def test_profile_round_trip_to_rclpy():
 
 
 def test_bad_types_never_crash(tmp_path, ros_context, executor, spin_until, monkeypatch):
+    from lie_regulator_ros.bag import recording
     from lie_regulator_ros.bag.msgdefs import MessageDefinition
     from lie_regulator_ros.nodes import recorder_node
     real_import = recorder_node.import_message_type
     monkeypatch.setattr(recorder_node, 'import_message_type',
                         lambda t: None if t == 'std_msgs/msg/String' else real_import(t))
-    monkeypatch.setattr(recorder_node, 'get_message_definition',
+    monkeypatch.setattr(recording, 'get_message_definition',
                         lambda t: MessageDefinition(t, '', ''))
     node = rclpy.create_node('publishers', context=ros_context)
     no_bindings = node.create_publisher(String, f'{NS}/no_bindings', 10)

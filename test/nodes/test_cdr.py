@@ -195,8 +195,8 @@ def test_nodes_drop_malformed_payloads_over_ros(ros_context, executor):
 
     from rclpy.node import Node
 
-    from lie_regulator_ros.nodes.qos import lockstep_qos
     from lie_regulator_ros.nodes.plant_node import PlantNode
+    from lie_regulator_ros.nodes.qos import lockstep_qos
     from lie_regulator_ros.nodes.regulator_node import RegulatorNode
 
     from .conftest import BACKSTEPPING

@@ -22,11 +22,11 @@ from rclpy.qos import ReliabilityPolicy
 from sensor_msgs.msg import Imu
 
 from lie_regulator_ros.nodes import closed_loop_node
-from lie_regulator_ros.nodes.process import make_executor
-from lie_regulator_ros.nodes.parameters import NodeConfigError
-from lie_regulator_ros.nodes.process import spin_until
 from lie_regulator_ros.nodes.exosystem_node import ExosystemNode
+from lie_regulator_ros.nodes.parameters import NodeConfigError
 from lie_regulator_ros.nodes.plant_node import PlantNode
+from lie_regulator_ros.nodes.process import make_executor
+from lie_regulator_ros.nodes.process import spin_until
 from lie_regulator_ros.nodes.regulator_node import RegulatorNode
 
 from .conftest import BACKSTEPPING, REPO

@@ -26,15 +26,15 @@ from sensor_msgs.msg import Imu
 import yaml
 
 from lie_regulator_ros import config
-from lie_regulator_ros.nodes.messages import direction_topic
-from lie_regulator_ros.nodes.qos import lockstep_qos
-from lie_regulator_ros.nodes.parameters import NodeConfigError
-from lie_regulator_ros.nodes.timing import ns_to_stamp
 from lie_regulator_ros.nodes.direction_sensor_node import attitude_matrix
 from lie_regulator_ros.nodes.direction_sensor_node import DirectionSensorNode
 from lie_regulator_ros.nodes.direction_sensor_node import LatestDirections
 from lie_regulator_ros.nodes.direction_sensor_node import main
 from lie_regulator_ros.nodes.direction_sensor_node import StampPairing
+from lie_regulator_ros.nodes.messages import direction_topic
+from lie_regulator_ros.nodes.parameters import NodeConfigError
+from lie_regulator_ros.nodes.qos import lockstep_qos
+from lie_regulator_ros.nodes.timing import ns_to_stamp
 
 from .conftest import BACKSTEPPING
 

@@ -17,12 +17,12 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from lie_regulator_ros.config import load_scenario
+from lie_regulator_ros.lie.so3 import quaternion_to_matrix
+from lie_regulator_ros.nodes.exosystem_node import ExosystemNode
 from lie_regulator_ros.nodes.messages import direction_topic
 from lie_regulator_ros.nodes.qos import lockstep_qos
 from lie_regulator_ros.nodes.timing import ns_to_stamp
-from lie_regulator_ros.lie.so3 import quaternion_to_matrix
 from lie_regulator_ros.nodes.timing import stamp_to_ns
-from lie_regulator_ros.nodes.exosystem_node import ExosystemNode
 from lie_regulator_ros.sim.components import ReferenceGenerator
 
 from .conftest import BACKSTEPPING

@@ -21,8 +21,8 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 
 from lie_regulator_ros.nodes.messages import vector3
-from lie_regulator_ros.nodes.timing import ns_to_stamp
 from lie_regulator_ros.nodes.regulator_node import RegulatorNode
+from lie_regulator_ros.nodes.timing import ns_to_stamp
 
 from .conftest import BACKSTEPPING, KINEMATIC, REPO
 

@@ -22,10 +22,10 @@ from rclpy.serialization import deserialize_message
 from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.config import load_scenario
 from lie_regulator_ros.nodes import cdr
-from lie_regulator_ros.nodes.process import make_executor
-from lie_regulator_ros.nodes.timing import stamp_to_ns
 from lie_regulator_ros.nodes.demo import message_info_compat
 from lie_regulator_ros.nodes.exosystem_node import ExosystemNode
+from lie_regulator_ros.nodes.process import make_executor
+from lie_regulator_ros.nodes.timing import stamp_to_ns
 from lie_regulator_ros.nodes.fault_injector import PublisherFaults, run_lockstep_with_faults
 from lie_regulator_ros.nodes.plant_node import PlantNode
 from lie_regulator_ros.nodes.recorder_node import Recorder

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from lie_regulator_ros import config
-from lie_regulator_ros.nodes.process import make_executor
-from lie_regulator_ros.nodes.timing import StepClock
-from lie_regulator_ros.nodes.process import spin_until as spin_executor
 from lie_regulator_ros.nodes.demo import LoopMonitor
+from lie_regulator_ros.nodes.process import make_executor
+from lie_regulator_ros.nodes.process import spin_until as spin_executor
+from lie_regulator_ros.nodes.timing import StepClock
 from lie_regulator_ros.sim.faults import FaultModel, simulate_faults
 
 from .conftest import BACKSTEPPING, REPO

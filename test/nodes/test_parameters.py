@@ -9,8 +9,8 @@ import subprocess
 import sys
 
 from lie_regulator_ros import config
-from lie_regulator_ros.nodes.parameters import NodeConfigError
 from lie_regulator_ros.nodes.exosystem_node import ExosystemNode
+from lie_regulator_ros.nodes.parameters import NodeConfigError
 from lie_regulator_ros.nodes.plant_node import PlantNode
 from lie_regulator_ros.nodes.regulator_node import RegulatorNode
 import pytest

@@ -20,9 +20,9 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
-from lie_regulator_ros.nodes.timing import ns_to_stamp
 from lie_regulator_ros.nodes.plant_node import PlantNode
 from lie_regulator_ros.nodes.regulator_node import RegulatorNode
+from lie_regulator_ros.nodes.timing import ns_to_stamp
 
 from .conftest import BACKSTEPPING
 

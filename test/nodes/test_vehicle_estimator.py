@@ -43,20 +43,20 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
 
 from lie_regulator_ros.config import load_scenario
-from lie_regulator_ros.nodes import cdr
-from lie_regulator_ros.nodes.messages import direction_topic
-from lie_regulator_ros.nodes.qos import lockstep_qos
-from lie_regulator_ros.nodes.timing import ns_to_stamp
 from lie_regulator_ros.lie.so3 import quaternion_to_matrix
-from lie_regulator_ros.nodes.process import spin_until
-from lie_regulator_ros.nodes.timing import stamp_to_ns
-from lie_regulator_ros.nodes.messages import vector3
+from lie_regulator_ros.nodes import cdr
 from lie_regulator_ros.nodes.demo import LoopMonitor
 from lie_regulator_ros.nodes.demo import publishers_matched
 from lie_regulator_ros.nodes.direction_sensor_node import DirectionSensorNode
 from lie_regulator_ros.nodes.exosystem_node import ExosystemNode
+from lie_regulator_ros.nodes.messages import direction_topic
+from lie_regulator_ros.nodes.messages import vector3
 from lie_regulator_ros.nodes.plant_node import PlantNode
+from lie_regulator_ros.nodes.process import spin_until
+from lie_regulator_ros.nodes.qos import lockstep_qos
 from lie_regulator_ros.nodes.regulator_node import RegulatorNode
+from lie_regulator_ros.nodes.timing import ns_to_stamp
+from lie_regulator_ros.nodes.timing import stamp_to_ns
 from lie_regulator_ros.sim.closed_loop import simulate
 
 from .conftest import REPO
