@@ -15,6 +15,7 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
+from launch.actions import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch.substitutions import PathJoinSubstitution
 from launch_ros.actions import Node
@@ -33,7 +34,9 @@ def generate_launch_description():
     nodes = [
         Node(package=PACKAGE, executable=executable, name=executable[:-len('_node')],
              namespace=namespace, parameters=[params_file], output='screen',
-             emulate_tty=True)
+             emulate_tty=True,
+             # The plant ends at its duration (exit 0): the launch then ends too.
+             on_exit=Shutdown(reason='the plant ended') if executable == 'plant_node' else None)
         for executable in EXECUTABLES
     ]
     return LaunchDescription([

@@ -23,6 +23,7 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
+from launch.actions import Shutdown
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch.substitutions import PathJoinSubstitution
@@ -52,7 +53,9 @@ def generate_launch_description():
     plant = Node(package=PACKAGE, executable=SIMULATED, name=SIMULATED[:-len('_node')],
                  namespace=namespace, parameters=[params_file, PLANT_OVERRIDES],
                  output='screen', emulate_tty=True,
-                 condition=IfCondition(LaunchConfiguration('simulate')))
+                 condition=IfCondition(LaunchConfiguration('simulate')),
+                 # The simulated plant ends at its duration (exit 0): so does the launch.
+                 on_exit=Shutdown(reason='the plant ended'))
     return LaunchDescription([
         DeclareLaunchArgument(
             'scenario', default_value=DEFAULT_SCENARIO,

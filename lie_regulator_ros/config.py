@@ -13,6 +13,7 @@ same message ``section.name: ...``.
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
+import re
 from typing import Any, Optional, Sequence
 
 import numpy as np
@@ -34,7 +35,12 @@ INF = float('inf')
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One parameter: kind is 'double', 'double_array', 'integer', 'bool' or 'string'."""
+    """
+    One parameter: kind is 'double', 'double_array', 'integer', 'bool', 'string' or 'names'.
+
+    'names' is a list of ROS node names (each [A-Za-z_][A-Za-z0-9_]*, optionally with its
+    namespace: '/ns/recorder').
+    """
 
     name: str
     kind: str
@@ -54,6 +60,8 @@ class ParamSpec:
             return 'true or false'
         if self.kind == 'string':
             return 'any string'
+        if self.kind == 'names':
+            return "a list of ROS node names, e.g. ['recorder'] or ['/ns/recorder']"
         parts = []
         if self.low > -INF:
             parts.append(('> ' if self.low_open else '>= ') + f'{self.low:g}')
@@ -241,6 +249,14 @@ PARAMETERS: dict[str, tuple[ParamSpec, ...]] = {
            'ROS plant node, lockstep: wall time (s) the endpoints must stay matched before '
            'step 0 (lets late subscribers such as recorders match first)', low=0.0,
            high=600.0),
+        _p('wait_for_nodes', 'names', [],
+           'ROS plant node, lockstep: before step 0, wait until each of these nodes has a '
+           'matched subscription on every topic the loop publishes (e.g. an external '
+           "recorder: ['recorder']), at most wait_for_nodes_timeout s; [] = no wait"),
+        _p('wait_for_nodes_timeout', 'double', 60.0,
+           'ROS plant node, lockstep: wall time (s) to wait for wait_for_nodes; then the '
+           'loop starts anyway and the log names what was missing', low=0.0, low_open=True,
+           high=3600.0),
         _p('command_timeout', 'double', 0.1,
            'ROS plant node, real time: after this long (s, plant clock) without a new '
            'command the plant applies zero (torque or body rate) until one comes; 0 = '
@@ -322,7 +338,18 @@ def check_value(section: str, item: ParamSpec, value: Any) -> Any:
             _check_range(f'{where}[{j}]', item, float(v))
             out.append(float(v))
         return out
+    if item.kind == 'names':
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f'{where}: expected {item.range_text()}, got {value!r}')
+        for j, v in enumerate(value):
+            if not isinstance(v, str) or not _NODE_NAME_RE.match(v):
+                raise ValueError(f'{where}[{j}]: expected a ROS node name '
+                                 f"([A-Za-z_][A-Za-z0-9_]*, optionally '/ns/name'), got {v!r}")
+        return [str(v) for v in value]
     raise AssertionError(item.kind)
+
+
+_NODE_NAME_RE = re.compile(r'^(/[A-Za-z_][A-Za-z0-9_]*)*/?[A-Za-z_][A-Za-z0-9_]*$')
 
 
 def _check_range(where: str, item: ParamSpec, v: float) -> None:

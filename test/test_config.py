@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from lie_regulator_ros.config import load_scenario, PARAMETERS, ypr_to_matrix
+from lie_regulator_ros.config import check_value, load_scenario, PARAMETERS, ypr_to_matrix
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 SCENARIOS = sorted(p.name for p in CONFIG.glob('*.yaml'))
@@ -78,7 +78,9 @@ def test_every_parameter_has_a_description_and_valid_default():
     for section, items in PARAMETERS.items():
         for item in items:
             assert item.description, (section, item.name)
-            assert item.kind in ('double', 'double_array', 'integer', 'bool', 'string')
+            assert item.kind in ('double', 'double_array', 'integer', 'bool', 'string',
+                                 'names')
+            assert check_value(section, item, item.default) == item.default, item.name
 
 
 def test_namespaced_section_keys_are_equivalent(tmp_path):

@@ -49,7 +49,7 @@ def descriptor(item: config.ParamSpec, read_only: bool) -> ParameterDescriptor:
     (:func:`runtime_parameter_check`), whose refusal names '<section>.<name>' and the
     allowed values, open bounds included.
     """
-    kind = {'double_array': 'double[]'}.get(item.kind, item.kind)
+    kind = {'double_array': 'double[]', 'names': 'string[]'}.get(item.kind, item.kind)
     text = f'{item.description} [{kind}; {item.range_text()}; default {item.default!r}]'
     desc = ParameterDescriptor(name=item.name, description=text, read_only=read_only,
                                dynamic_typing=True, additional_constraints=item.range_text())
@@ -159,6 +159,8 @@ def _ros_value(item: config.ParamSpec, value: Any) -> Any:
     """Return a value rclpy can store for `item` (None for an empty array: not set)."""
     if item.kind == 'double_array':
         return [float(v) for v in value] or None
+    if item.kind == 'names':
+        return [str(v) for v in value] or None
     return value
 
 

@@ -17,7 +17,8 @@ is :class:`~lie_regulator_ros.sim.components.SampledPlant` (with ``disturbance_t
 a lockstep run sends the sampled simulator's numbers.  Lockstep step k: publish /clock
 t_k; when every reference direction of t_k is in, measure and publish; on the command of
 t_k advance by dt and publish /clock t_{k+1} (start once the endpoints are matched; a
-steady-clock watchdog re-publishes a step without progress).  Real time: a timer at
+steady-clock watchdog re-publishes a step without progress; ``wait_for_nodes`` also waits
+for named nodes, e.g. a recorder, :mod:`.graph_wait`).  Real time: a timer at
 ``imu_rate_multiple`` ticks per period integrates with the latest command, or zero after
 ``command_timeout`` without one.  Messages go out serialised and come in raw (:mod:`.cdr`);
 a malformed input is counted in ``malformed`` and dropped.
@@ -27,24 +28,21 @@ import math
 import time
 from typing import Optional, Sequence
 
-from geometry_msgs.msg import PoseStamped
-from geometry_msgs.msg import QuaternionStamped
-from geometry_msgs.msg import TwistStamped
-from geometry_msgs.msg import Vector3Stamped
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import (PoseStamped, QuaternionStamped, TwistStamped, Vector3Stamped,
+                               WrenchStamped)
 import numpy as np
-from rclpy.clock import Clock as RclClock
-from rclpy.clock import ClockType
+from rclpy.clock import Clock as RclClock, ClockType
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
 from .. import config, lie
+from ..lie.so3 import matrix_to_quaternion
 from ..sim.components import PlantState, SampledPlant
 from ..sim.plant_timing import CommandTimeout, StartDelay
-from ..lie.so3 import matrix_to_quaternion
 from ..sim.sensors import SensorErrors
 from . import cdr
+from .graph_wait import WaitForNodes
 from .loop_node import LoopNode
 from .messages import BODY_FRAME, direction_topic, WORLD_FRAME
 from .process import run_node
@@ -141,6 +139,7 @@ class PlantNode(LoopNode):
             self._pub_clock = self.create_publisher(Clock, '/clock', lockstep_qos())
             self.watchdog_period = values['watchdog_period']
             self._start = StartDelay(values['start_delay'])
+            self.waiting = WaitForNodes(values['wait_for_nodes'], values['wait_for_nodes_timeout'])
             self._wait_log = Throttle(5.0)
             self._wait_log()                   # first report after 5 s of waiting
             self._last_progress = time.monotonic()
@@ -151,8 +150,7 @@ class PlantNode(LoopNode):
             # the IMU's rate: imu_rate_multiple ticks per control period
             self._sub_k = 0
             self.ticker = RealtimeTicker(self.steps.dt_ns // self.imu_per_period)
-            self._timer = self.create_timer(self.steps.dt / self.imu_per_period,
-                                            self._on_timer)
+            self._timer = self.create_timer(self.steps.dt / self.imu_per_period, self._on_timer)
         self.get_logger().info(
             f'plant: {self.model}, {self.nu} directions, timing {self.timing}, '
             f'dt {self.steps.dt} s, duration '
@@ -173,9 +171,7 @@ class PlantNode(LoopNode):
         """
         missing = [s.topic_name for s in self._subs_dirs + [self._sub_cmd]
                    if s.get_publisher_count() == 0]
-        for pub in self._pub_meas + [self._pub_imu, self._pub_clock, self._pub_truth,
-                                     self._pub_pose] + ([self._pub_raw] if self._pub_raw
-                                                        else []):
+        for pub in self._pubs_out + [self._pub_clock]:
             need = len(self.get_subscriptions_info_by_topic(pub.topic_name))
             if pub in self._pub_meas or pub is self._pub_imu or pub is self._pub_clock:
                 # the loop's own topics need a peer; ground truth and the raw gyro only
@@ -183,7 +179,17 @@ class PlantNode(LoopNode):
                 need = max(need, 1)
             if pub.get_subscription_count() < need:
                 missing.append(pub.topic_name)
-        return missing
+        return missing + self.waiting.missing(self._loop_topics(), lambda topic: [
+            (e.node_namespace, e.node_name) for e in self.get_subscriptions_info_by_topic(topic)])
+
+    def _loop_topics(self) -> set[str]:
+        """Return the plant's topics and those of the nodes publishing what it takes."""
+        topics = {pub.topic_name for pub in self.publishers}
+        for sub in self._subs_dirs + [self._sub_cmd]:
+            for peer in self.get_publishers_info_by_topic(sub.topic_name):
+                topics.update(name for name, _ in self.get_publisher_names_and_types_by_node(
+                    peer.node_name, peer.node_namespace))
+        return topics
 
     def start(self) -> None:
         """Start the lockstep loop: publish /clock of step 0."""
@@ -206,10 +212,15 @@ class PlantNode(LoopNode):
         if not self.started:
             if not self.autostart:
                 return
-            missing = self.unmatched_endpoints()
+            missing, now = self.unmatched_endpoints(), time.monotonic()
+            if self.waiting.deadline is None and self.waiting.names:
+                self.get_logger().info(f'plant: {self.waiting.describe()}')
+            if self.waiting.expired(now, missing):
+                self.get_logger().warning(f'plant: {self.waiting.describe()}')
+                missing = self.unmatched_endpoints()
             if missing and self._wait_log():
                 self.get_logger().info(f'plant: waiting for peers on {", ".join(missing)}')
-            if self._start.ready(not missing, time.monotonic()):
+            if self._start.ready(not missing, now):
                 self.start()
             return
         if time.monotonic() - self._last_progress < self.watchdog_period:
@@ -289,13 +300,12 @@ class PlantNode(LoopNode):
         self.finished_future.set_result(self.k)
 
     # ---------------------------------------------------------------------- measurement
-    def _imu_payloads(self, sec: int, nanosec: int, rate: list,
-                      control_instant: bool) -> list[bytes]:
+    def _imu_payloads(self, sec: int, nanosec: int, rate: list, control_instant: bool) -> list:
         """
         Return the Imu payloads of one IMU sample: imu (and imu/data_raw, estimator).
 
         rate: the body rate with the white gyro noise; control_instant: see
-        :meth:`.SensorErrors.imu`.  Without bias or estimator the rate goes out as it is.
+        :meth:`.SensorErrors.imu`; without bias or estimator the rate goes out as it is.
         """
         if not (self.sensors.active or self.estimator):
             return [self._imu_writer.encode(sec, nanosec, rate)]
@@ -377,7 +387,7 @@ class PlantNode(LoopNode):
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:
-    """Run ``plant_node`` (``--help`` for usage; exit 0 on SIGINT, 2 on a bad parameter)."""
+    """Run ``plant_node`` (``--help``; exit 0 at its duration or on SIGINT, 2: bad parameter)."""
     return run_node('plant_node', 'Rigid-body / kinematic plant of the lie_regulator_ros loop: '
                     'measures the reference directions in the body frame, integrates the '
                     'command and (lockstep) publishes /clock.', 'plant',

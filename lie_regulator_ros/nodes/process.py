@@ -18,6 +18,7 @@ import rclpy
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.executors import Executor
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
@@ -200,11 +201,37 @@ def _arm_watchdog(grace: float) -> bool:
     return True
 
 
+#: Seconds a finished process waits for its reliable subscribers to acknowledge the last
+#: messages (e.g. a recorder's, a monitor's) before it closes its publishers.
+FLUSH_TIMEOUT_S = 5.0
+
+
+def flush_publishers(nodes: Sequence[Node], timeout: float) -> list[str]:
+    """
+    Wait until every reliable publisher's messages are acknowledged, at most `timeout` s.
+
+    Returns the topics still unacknowledged.  Destroying a publisher drops what its
+    subscribers have not acknowledged, so a process that ends by itself flushes first.
+    """
+    deadline = time.monotonic() + timeout
+    late = []
+    for node in nodes:
+        for pub in node.publishers:
+            left = max(0.0, deadline - time.monotonic())
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                late.append(pub.topic_name)
+    return late
+
+
 def run_node(prog: str, description: str, section: Union[str, Sequence[str]],
              factory: Callable[[Context], Union[Node, Sequence[Node]]],
              args: Optional[Sequence[str]] = None) -> int:
     """
-    Run one node (or several on one executor) as an executable until SIGINT/SIGTERM.
+    Run one node (or several on one executor) as an executable until it is done.
+
+    Done: SIGINT/SIGTERM, or a node's ``finished_future`` completing (the plant at its
+    ``duration``: a finished simulation ends its process, after :func:`flush_publishers`,
+    so that a script or launch file can go on).
 
     Returns the exit code.  `args` are the command-line arguments without the program name
     (default sys.argv[1:]); everything from ``--ros-args`` on goes to ROS (every node of
@@ -240,8 +267,17 @@ def run_node(prog: str, description: str, section: Union[str, Sequence[str]],
             executor = make_executor(context, options.executor)
             for node in nodes:
                 executor.add_node(node)
-            spin_until(executor, lambda: stop.is_set() or not context.ok())
+            # A node with a finished_future (the plant: its duration) ends the process.
+            ends = [n.finished_future for n in nodes
+                    if isinstance(getattr(n, 'finished_future', None), Future)]
+            spin_until(executor, lambda: stop.is_set() or not context.ok() or any(
+                future.done() for future in ends))
             # Stages on stderr, so that a shutdown that hangs shows where.
+            if not stop.is_set() and context.ok():
+                unacked = flush_publishers(nodes, FLUSH_TIMEOUT_S)
+                print(f'{prog}: finished' + (f'; not acknowledged within {FLUSH_TIMEOUT_S:g}'
+                                             f' s: {", ".join(unacked)}' if unacked else ''),
+                      file=sys.stderr, flush=True)
             print(f'{prog}: stopping', file=sys.stderr, flush=True)
             return 0
         finally:

@@ -25,6 +25,7 @@ from lie_regulator_ros.sim.faults import FaultModel, simulate_faults
 
 from .conftest import BACKSTEPPING, REPO
 from .test_multiprocess import _command
+from .test_multiprocess import failed
 from .test_multiprocess import NO_DEADLINE
 from .test_multiprocess import sigint_and_collect
 from .test_multiprocess import WINDOW
@@ -52,9 +53,9 @@ def test_killed_regulator_is_replaced_and_the_loop_converges_again(ros_context, 
     def spin_until(done, timeout):
         # The executor's own loop takes the messages (see test_multiprocess); every 0.05 s:
         # done, or a process dead?
-        spin_executor(executor, lambda: done() or any(
-            p.poll() is not None for p in procs.values()), timeout=timeout, poll=0.05)
-        dead = [exe for exe, p in procs.items() if p.poll() is not None]
+        spin_executor(executor, lambda: done() or bool(failed(procs)), timeout=timeout,
+                      poll=0.05)
+        dead = failed(procs)
         assert not dead, {exe: procs[exe].communicate()[0][-3000:] for exe in dead}
         return done()
 

@@ -5,8 +5,10 @@ They run the venv's console scripts (``.venv/bin/exosystem_node`` etc., what pip
 from setup.py's CONSOLE_SCRIPTS and what ``ros2 run`` executes from ``lib/<package>`` after a
 colcon build; test_colcon_layout checks that install); ``python -m`` is the fallback when
 the scripts are missing.  The wheels' bootstrapper re-executes the interpreter with
-``execve`` (same PID), so SIGINT reaches the node's own handler: each process must exit 0
-after logging its shutdown line.
+``execve`` (same PID), so SIGINT reaches the node's own handler.  The plant's process
+(``plant_node`` or ``closed_loop_node``) ends by itself at its duration, exit 0, after its
+subscribers acknowledged the last step; the others must exit 0 on SIGINT, each after
+logging its shutdown line.
 
 Horizon 100 s of simulated time (10 000 lockstep steps, ~30 s here): the sampled-data loop
 takes tr(I - R_e) from 3.9 to at most 3e-3 over [90 s, 100 s] and 5e-4 at 100 s (simulator
@@ -52,6 +54,8 @@ FILES = {'paper': BACKSTEPPING, 'vehicle': VEHICLE}
 NO_DEADLINE = ['-p', 'lockstep_deadline:=60.0']
 #: Steps (5 s of simulated time) in each of which the monitor must have seen a step.
 WINDOW = 500
+#: The executables that end by themselves at the plant's duration (exit 0).
+FINISHERS = ('plant_node', 'closed_loop_node')
 
 
 def _command(exe):
@@ -59,6 +63,12 @@ def _command(exe):
     if script.is_file() and os.access(script, os.X_OK):
         return [str(script)]
     return [sys.executable, '-m', f'lie_regulator_ros.nodes.{exe}']
+
+
+def failed(procs):
+    """Return the processes that exited, except a plant that finished (exit 0)."""
+    return [exe for exe, p in procs.items() if p.poll() is not None
+            and not (exe in FINISHERS and p.returncode == 0)]
 
 
 def sigint_and_collect(procs, timeout=30.0):
@@ -134,22 +144,27 @@ def test_processes_converge_and_exit_cleanly(ros_context, ros_env, configuration
             if not first and monitor.truth:
                 first.append(time.monotonic())
             # truth (plant) and reference (exosystem) come from different processes
-            return (n in monitor.truth and n in monitor.reference) or any(
-                p.poll() is not None for p in procs.values())
+            return (n in monitor.truth and n in monitor.reference) or bool(failed(procs))
 
         # The executor's own loop takes the messages, done() every 0.1 s (a spin_once per
         # message doubled this observer's cost, and a starved observer misses steps).
         spin_until(executor, finished_or_dead, timeout=240.0, poll=0.1)
-        dead = [exe for exe, p in procs.items() if p.poll() is not None]
+        dead = failed(procs)
         assert not dead, {exe: procs[exe].communicate()[0] for exe in dead}
         assert first, 'no step observed'
         loop_s = time.monotonic() - first[0]
         print(f'startup {first[0] - start:.1f} s, {len(monitor.truth)} steps in {loop_s:.1f} s '
               f'({len(monitor.truth) / loop_s:.0f} steps/s)')
         assert n in monitor.truth and n in monitor.reference, 'the loop did not finish'
-        spin_until(executor, lambda: False, timeout=0.3)     # the last messages in
-        outputs = {}
-        for exe, (code, out) in sigint_and_collect(procs).items():
+        # A finished simulation ends its process, exit 0, without a signal (issue 18);
+        # the others stop on SIGINT.
+        finisher = 'plant_node' if 'plant_node' in procs else 'closed_loop_node'
+        out = procs[finisher].communicate(timeout=60)[0]
+        assert procs[finisher].returncode == 0, out[-20000:]
+        assert f'{finisher}: finished' in out and 'Traceback' not in out, out[-20000:]
+        outputs = {finisher: out}
+        for exe, (code, out) in sigint_and_collect(
+                {exe: p for exe, p in procs.items() if exe != finisher}).items():
             outputs[exe] = out
             assert code == 0, f'{exe} exited with {code}:\n{out[-20000:]}'
             assert 'Traceback' not in out, out
