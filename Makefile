@@ -9,8 +9,8 @@ space := $() $()
 SUPPORTED_TEXT := $(subst $(space),$(comma)$(space),$(SUPPORTED_PYTHONS))
 VENV := .venv
 VPY := $(VENV)/bin/python
-# The C kernel is built by the editable install: a change to it reinstalls (rebuilds).
-INSTALL_INPUTS := requirements.txt setup.py $(wildcard lie_regulator_ros/*/_*_native.c)
+# A change to the install inputs reinstalls.
+INSTALL_INPUTS := requirements.txt setup.py
 INSTALL_HASH := $(shell cat $(INSTALL_INPUTS) 2>/dev/null | sha256sum | cut -c1-16)
 STAMP := $(VENV)/.installed-$(INSTALL_HASH)
 DEMO_CONFIG ?= config/paper_so3_backstepping.yaml

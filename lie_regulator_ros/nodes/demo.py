@@ -19,7 +19,6 @@ and close the bag properly (exit code 130 or 143).
 """
 
 import argparse
-import datetime
 import inspect
 import os
 from pathlib import Path
@@ -45,7 +44,7 @@ from std_msgs.msg import Float64MultiArray
 
 from .. import config
 from ..bag.loopbag import scenario_custom_data
-from ..bag.recording import configure_fastdds_reader_limits
+from ..bag.recording import configure_fastdds_reader_limits, default_bag_path
 from ..lie.so3 import quaternion_to_matrix
 from ..scenario_files import default_demo_config
 from .exosystem_node import ExosystemNode
@@ -160,13 +159,7 @@ def publishers_matched(nodes: Iterable[Node]) -> bool:
 
 def default_run_dir(root: str = 'runs') -> Path:
     """Return ``<root>/<UTC timestamp>`` (``YYYYmmddTHHMMSSZ``), suffixed if it exists."""
-    stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%dT%H%M%SZ')
-    path = Path(root) / stamp
-    index = 1
-    while path.exists():
-        path = Path(root) / f'{stamp}_{index}'
-        index += 1
-    return path
+    return Path(default_bag_path(root))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
