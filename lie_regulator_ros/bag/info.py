@@ -2,32 +2,47 @@
 ``lie-regulator bag-info BAG``: a bag's summary as a dict and as ``ros2 bag info`` text.
 
 The text layout follows rosbag2_py's ``format_bag_meta_data`` (Jazzy): 19-column labels,
-sizes in B/KiB/MiB/GiB with one decimal, times as local date and ``sec.nanosec``. ROS-free.
+sizes in B/KiB/MiB/GiB with one decimal, times as local date and ``sec.nanosec``; after it,
+how the file keeps log-time order (:func:`~lie_regulator_ros.bag.reader.log_time_order`,
+read from every chunk: backward steps between neighbouring messages, chunks overlapping
+earlier ones), which a recording out of order makes every time-ordered reader merge.
+ROS-free.
 """
 
+import dataclasses
 import datetime
 import os
 from typing import Any, Dict, Union
 
 from lie_regulator_ros.bag.reader import BagReader
+from lie_regulator_ros.bag.reader import log_time_order
+from lie_regulator_ros.bag.reader import LogTimeOrder
 
 PathLike = Union[str, os.PathLike]
 _INDENT = ' ' * 19
 
 
-def bag_info(path: PathLike) -> Dict[str, Any]:
+def bag_info(path: PathLike, order: bool = True) -> Dict[str, Any]:
     """
     Summarise a bag (directory or bare ``.mcap``).
 
     :param path: bag directory or ``.mcap`` file.
+    :param order: also read every chunk for ``log_time_order`` (else it is None).
     :returns: ``{path, files, bag_size (bytes), storage_identifier, ros_distro,
         duration_ns, start_ns, end_ns, message_count, topics: [{name, type, message_count,
         serialization_format, offered_qos_profiles, type_description_hash}],
-        metadata_source ('metadata.yaml' or 'mcap'), complete (all files closed)}``.
+        metadata_source ('metadata.yaml' or 'mcap'), complete (all files closed),
+        log_time_order: {messages, backward_steps, worst_step_back_ns, chunks,
+        overlapping_chunks} (all files)}``.
     :raises lie_regulator_ros.bag.reader.BagError: if the path is not a readable bag.
     """
     reader = BagReader(path)
     meta = reader.metadata
+    total = None
+    if order:
+        total = LogTimeOrder()
+        for file in reader.files:
+            total.add(log_time_order(file))
     return {
         'path': str(reader.path),
         'files': list(meta.relative_file_paths),
@@ -48,6 +63,7 @@ def bag_info(path: PathLike) -> Dict[str, Any]:
         } for t in meta.topics],
         'metadata_source': reader.metadata_source,
         'complete': reader.complete,
+        'log_time_order': dataclasses.asdict(total) if total is not None else None,
     }
 
 
@@ -99,6 +115,12 @@ def format_bag_info(info: Dict[str, Any]) -> str:
     lines.extend(_INDENT + t for t in topics[1:])
     lines.append('Service:           0')
     lines.append('Service information: ')
+    order = info.get('log_time_order')
+    if order is not None:
+        lines.append(f"Log-time order:    {order['backward_steps']} messages written after a "
+                     f"later one (worst {order['worst_step_back_ns'] / 1e6:.3f} ms back); "
+                     f"{order['overlapping_chunks']} of {order['chunks']} chunks overlap "
+                     'an earlier one')
     if not info['complete']:
         lines.append('Warning: a storage file has no summary (unclosed recording); '
                      'run `lie-regulator bag-recover` on it.')

@@ -199,6 +199,89 @@ def _chunk_messages(chunk: Chunk, offset: int, ids: Optional[set], out: list) ->
         index += 1
 
 
+@dataclass
+class LogTimeOrder:
+    """
+    How the messages of a bag lie in log-time order, in the order the file stores them.
+
+    :ivar messages: messages read.
+    :ivar backward_steps: neighbouring messages (file order, within one file) whose log time
+        goes back: what a reader that plays the file in log-time order must merge.
+    :ivar worst_step_back_ns: the largest such step back.
+    :ivar chunks: chunks holding messages.
+    :ivar overlapping_chunks: chunks whose first log time is before the last log time of an
+        earlier chunk of their file.
+    """
+
+    messages: int = 0
+    backward_steps: int = 0
+    worst_step_back_ns: int = 0
+    chunks: int = 0
+    overlapping_chunks: int = 0
+
+    def add(self, other: 'LogTimeOrder') -> None:
+        """Add the counts of another file."""
+        self.messages += other.messages
+        self.backward_steps += other.backward_steps
+        self.worst_step_back_ns = max(self.worst_step_back_ns, other.worst_step_back_ns)
+        self.chunks += other.chunks
+        self.overlapping_chunks += other.overlapping_chunks
+
+
+def _chunk_log_times(chunk: Chunk) -> List[int]:
+    """Return the log times of a chunk's messages in record order (CRC checked by mcap)."""
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size)
+    times = []
+    pos = 0
+    header, log_time = _RECORD_HEADER.unpack_from, struct.Struct('<Q').unpack_from
+    while pos + 9 <= size:
+        opcode, length = header(data, pos)
+        if opcode == _MESSAGE_OPCODE and pos + 9 + 14 <= size:
+            times.append(log_time(data, pos + 9 + 6)[0])
+        pos += 9 + length
+    return times
+
+
+def log_time_order(path: PathLike) -> LogTimeOrder:
+    """
+    Read an MCAP file (closed or not) in file order and return its :class:`LogTimeOrder`.
+
+    Every chunk is decompressed (mcap's public stream reader, ``emit_chunks``); a cut file
+    is read up to its last complete record.
+    """
+    order = LogTimeOrder()
+    previous, chunks_end = -1, -1
+
+    def step(times: List[int]) -> None:
+        nonlocal previous
+        order.messages += len(times)
+        for t in times:
+            if t < previous:
+                order.backward_steps += 1
+                if previous - t > order.worst_step_back_ns:
+                    order.worst_step_back_ns = previous - t
+            previous = t
+
+    with open(path, 'rb') as stream:
+        try:
+            for record in StreamReader(stream, skip_magic=False, emit_chunks=True).records:
+                if isinstance(record, Chunk):
+                    times = _chunk_log_times(record)
+                    if not times:
+                        continue
+                    order.chunks += 1
+                    if min(times) < chunks_end:
+                        order.overlapping_chunks += 1
+                    chunks_end = max(chunks_end, max(times))
+                    step(times)
+                elif isinstance(record, Message):
+                    step([record.log_time])
+        except Exception as err:  # noqa: B902 - a cut file ends with any parse error
+            _LOG.debug('%s ends early (%s); order of what precedes', path, err)
+    return order
+
+
 def _iter_chunks_in_time_order(stream: io.BufferedReader, summary: Summary,
                                wanted: Optional[set]) -> Iterator[BagMessage]:
     """

@@ -10,7 +10,10 @@ What the recorder records and with which options: ROS-free, so that it is tested
   ``/parameter_events`` left out, ``/clock`` and ``/diagnostics`` always in);
 * :func:`configure_fastdds_reader_limits`, the Fast DDS reader profile that keeps a burst
   the recorder cannot take at once queued instead of dropped;
-* :func:`topic_entry`, what the bag stores of a topic from its publishers' endpoints;
+* :func:`topic_entry`, what the bag stores of a topic from its publishers' endpoints, and
+  the CDR layout with which the recorder removes the DDS padding of received payloads
+  (:mod:`.padding`);
+* :func:`open_bag`, the recorder's bag writer from the options;
 * :func:`default_bag_path`, ``runs/<UTC timestamp>``.
 """
 
@@ -20,17 +23,23 @@ import os
 from pathlib import Path
 import re
 import tempfile
-from typing import Any, Dict, List, Mapping, MutableMapping, Optional, Sequence, Tuple
+import time
+from typing import Any, Callable, Dict, List, Mapping, MutableMapping, Optional, Sequence
+from typing import Tuple
 
 from lie_regulator_ros.bag import qos as qos_mod
 from lie_regulator_ros.bag.msgdefs import get_message_definition
 from lie_regulator_ros.bag.msgdefs import MessageDefinition
+from lie_regulator_ros.bag.padding import CdrLayout
+from lie_regulator_ros.bag.padding import layout_for
 from lie_regulator_ros.bag.rostypes import type_hash_string
+from lie_regulator_ros.bag.writer import BagWriter
 from lie_regulator_ros.bag.writer import COMPRESSIONS
 from lie_regulator_ros.bag.writer import DEFAULT_ZSTD_LEVEL
 from lie_regulator_ros.bag.writer import MAX_CHUNK_SIZE
 from lie_regulator_ros.bag.writer import MCAP_PYTHON_ZSTD_LEVEL
 from lie_regulator_ros.bag.writer import MIN_CHUNK_SIZE
+from lie_regulator_ros.bag.writer import REORDER_WINDOWS
 from lie_regulator_ros.bag.writer import ZSTD_LEVELS
 
 #: Recorded whenever a ``topics`` list is given (as ``ros2 bag record`` records /clock).
@@ -86,6 +95,11 @@ OPTIONS: Tuple[Option, ...] = (
     Option('flush_period', 1.0, 'double',
            'Seconds after which a partial chunk is written to disk (bounds the loss on '
            'kill -9), in [0.05, 60].', 0.05, 60.0),
+    Option('reorder_window', 0.5, 'double',
+           'Seconds of log time a message is held so that messages of other topics that '
+           'arrive later with older log times are written before it (the file in log-time '
+           'order); 0 = write as received. Adds to the kill -9 loss bound. In [0, 10].',
+           *REORDER_WINDOWS),
     Option('history_depth', 0, 'integer',
            f'Subscription history depth; 0 = keep_all (never drop). In [0, '
            f'{MAX_HISTORY_DEPTH}].', 0, MAX_HISTORY_DEPTH),
@@ -167,15 +181,19 @@ class TopicEntry:
     """
     What the bag stores of a topic: its publishers' offered QoS, type hash and definition.
 
-    ``warnings`` are (key, text) pairs the recorder logs once per key: conflicting type
-    hashes (none stored), mixed reliability/durability offers (the least strict one is
-    subscribed with), no message definition (an empty schema, as rosbag2).
+    ``layout`` is the definition's CDR layout (None without a ``ros2msg`` definition), which
+    :func:`~lie_regulator_ros.bag.padding.strip_padding` needs to tell the DDS padding at
+    the end of a received payload from data.  ``warnings`` are (key, text) pairs the
+    recorder logs once per key: conflicting type hashes (none stored), mixed
+    reliability/durability offers (the least strict one is subscribed with), no message
+    definition (an empty schema, as rosbag2).
     """
 
     offers: List[Dict[str, Any]]
     type_hash: str
     definition: MessageDefinition
     warnings: List[Tuple[str, str]]
+    layout: Optional[CdrLayout] = None
 
 
 def topic_entry(name: str, type_name: str, endpoints: Sequence[Any]) -> TopicEntry:
@@ -195,7 +213,28 @@ def topic_entry(name: str, type_name: str, endpoints: Sequence[Any]) -> TopicEnt
         warnings.append((f'def:{type_name}', 'no message definition found for '
                                              f"'{type_name}'; recording '{name}' with an "
                                              'empty schema'))
-    return TopicEntry(offers, hashes.pop() if len(hashes) == 1 else '', definition, warnings)
+    layout = layout_for(type_name, definition.text) if definition.encoding == 'ros2msg' \
+        else None
+    return TopicEntry(offers, hashes.pop() if len(hashes) == 1 else '', definition, warnings,
+                      layout)
+
+
+def open_bag(options: Mapping[str, Any], custom_data: Optional[Mapping[str, Any]] = None,
+             log_clock: Optional[Callable[[], int]] = None) -> BagWriter:
+    """
+    Open the recorder's bag as the validated `options` (:func:`validate_options`) say.
+
+    `custom_data` is added to the bag's ``custom_data`` (values as str) after
+    ``recorder: lie_regulator_ros.recorder_node``; `log_clock` gives the time of the log
+    times (ns; the node clock with ``use_sim_time``), default the system clock.
+    """
+    return BagWriter(
+        options['bag_path'], chunk_size=options['chunk_size'],
+        compression=options['compression'], zstd_level=options['zstd_level'],
+        flush_period=options['flush_period'], reorder_window=float(options['reorder_window']),
+        log_clock=log_clock or time.time_ns,
+        custom_data={'recorder': 'lie_regulator_ros.recorder_node',
+                     **{str(k): str(v) for k, v in (custom_data or {}).items()}})
 
 
 def default_bag_path(root: str = 'runs') -> str:

@@ -27,16 +27,27 @@ recorder's per-message path: the publish call, the clock, the queue) and the que
 into the open chunk every :data:`BATCH_MESSAGES` messages, one Message record (the MCAP
 spec's layout) and one index entry each.
 
+Log-time order: with ``reorder_window`` > 0 the queued messages pass through a
+:class:`ReorderWindow` before they are packed, which holds them until the newest log time
+seen (or the log clock) is more than the window past them and releases them sorted by log
+time, so that the chunks of a recording hold their messages in log-time order and do not
+overlap in time, although a recorder's callbacks run topic by topic and not in receive
+order.  A message older than what was already released is still written (at once, out of
+order) and counted (:attr:`BagWriter.late_messages`).
+
 Crash safety: a chunk is closed and written to the OS (no fsync) when it exceeds
 ``chunk_size`` bytes or when ``flush_period`` seconds have passed since the last flush
 (checked every :data:`BATCH_MESSAGES` messages and by :meth:`BagWriter.maybe_flush`, which
 the recorder calls from a timer), so after ``kill -9`` every message older than about
-``flush_period`` is in the file; :func:`lie_regulator_ros.bag.recover.recover_bag` rebuilds
-the summary and ``metadata.yaml``.
+``flush_period`` + ``reorder_window`` is in the file;
+:func:`lie_regulator_ros.bag.recover.recover_bag` rebuilds the summary and ``metadata.yaml``.
 """
 
 from array import array
+from bisect import bisect_left, bisect_right
 from importlib import metadata as importlib_metadata
+from itertools import chain
+from operator import itemgetter
 import os
 from pathlib import Path
 import struct
@@ -88,6 +99,8 @@ MCAP_PYTHON_ZSTD_LEVEL = 3
 #: Queued messages after which the writer packs them into the chunk and reads the flush clock.
 BATCH_MESSAGES = 256
 MAX_CHUNK_SIZE = 64 * 1024 * 1024
+#: Allowed reorder window in seconds (0 = packed in arrival order).
+REORDER_WINDOWS = (0.0, 10.0)
 PathLike = Union[str, os.PathLike]
 #: The MCAP spec's magic, at the start and at the end of a file.
 MCAP_MAGIC = b'\x89MCAP0\r\n'
@@ -97,6 +110,117 @@ _UINT32_MAX, _UINT64_MAX = 2**32 - 1, 2**64 - 1
 _MESSAGE_HEADER = struct.Struct('<BQHIQQ')
 _MESSAGE_FIXED = 22          # bytes of the record after its length field, without the data
 _FOOTER_START = struct.Struct('<BQQQ')  # the Footer's fields covered by the summary CRC
+
+
+_LOG_TIME = itemgetter(1)        # the log time of a queued message tuple
+
+
+class ReorderWindow:
+    """
+    A bounded reorder buffer: queued messages in, the same messages out in log-time order.
+
+    Messages are the writer's queue tuples ``(channel_id, log_time, publish_time, sequence,
+    data)``.  :meth:`push` takes a batch in arrival order and holds it; :meth:`release`
+    returns, sorted by log time (ties in arrival order), every held message whose log time
+    is at most ``max(newest log time seen, now_ns) - window_ns``, and :meth:`release_all`
+    everything.  The released log times therefore never go back, except for a message that
+    arrives older than one already released: it is released at the next call, out of
+    order, and counted in :attr:`late` (:attr:`worst_late_ns`: how far back).  Nothing is
+    ever dropped.
+
+    The held messages are kept as the sorted batches they arrived in (one C-level sort per
+    batch, none per message); a release cuts each batch at the cut-off and merges the parts
+    with one sort.  Memory: the messages of one window.  Not thread-safe (the writer calls
+    it under its lock).
+    """
+
+    def __init__(self, window_ns: int) -> None:
+        """Hold messages until the log time is more than `window_ns` (>= 0) past them."""
+        if window_ns < 0:
+            raise ValueError(f'window_ns must be >= 0, got {window_ns!r}')
+        self.window_ns = int(window_ns)
+        self._runs: List[list] = []
+        # True while the runs' first log times never decrease (an in-order stream): a
+        # release then stops at the first run it keeps whole.
+        self._ordered_runs = True
+        #: Messages held now.
+        self.held = 0
+        #: Newest log time pushed (-1 before the first message).
+        self.newest = -1
+        #: Newest log time released (-1 before the first release).
+        self.released_until = -1
+        #: Messages that arrived older than a message already released.
+        self.late = 0
+        #: The largest of (newest released log time - a late message's log time), ns.
+        self.worst_late_ns = 0
+
+    def push(self, batch: list) -> None:
+        """Hold `batch` (a list the window then owns; sorted in place by log time)."""
+        if not batch:
+            return
+        batch.sort(key=_LOG_TIME)
+        if batch[-1][1] > self.newest:
+            self.newest = batch[-1][1]
+        if batch[0][1] < self.released_until:
+            self.late += bisect_left(batch, self.released_until, key=_LOG_TIME)
+            self.worst_late_ns = max(self.worst_late_ns, self.released_until - batch[0][1])
+        if self._runs and batch[0][1] < self._runs[-1][0][1]:
+            self._ordered_runs = False
+        self._runs.append(batch)
+        self.held += len(batch)
+
+    def release(self, now_ns: int = -1) -> list:
+        """Return the held messages at least the window older than the newest or `now_ns`."""
+        if not self._runs:
+            return []
+        cutoff = max(self.newest, now_ns) - self.window_ns
+        runs = self._runs
+        if runs[0][0][1] > cutoff and self._ordered_runs:
+            return []
+        parts, keep = [], []
+        for index, run in enumerate(runs):
+            if run[0][1] > cutoff:
+                if self._ordered_runs:
+                    rest = runs[index:]
+                    self._ordered_runs = all(
+                        a[0][1] <= b[0][1] for a, b in zip(keep, keep[1:] + rest[:1]))
+                    return self._out(parts, keep + rest)
+                keep.append(run)
+            elif run[-1][1] <= cutoff:
+                parts.append(run)
+            else:
+                cut = bisect_right(run, cutoff, key=_LOG_TIME)
+                parts.append(run[:cut])
+                keep.append(run[cut:])
+        self._ordered_runs = all(a[0][1] <= b[0][1] for a, b in zip(keep, keep[1:]))
+        return self._out(parts, keep)
+
+    def release_all(self) -> list:
+        """Return every held message, sorted by log time."""
+        self._ordered_runs = True
+        return self._out(self._runs, [])
+
+    def _out(self, parts: List[list], keep: List[list]) -> list:
+        self._runs = keep
+        if not parts:
+            return []
+        if len(parts) == 1:
+            out = parts[0]
+        else:
+            out = list(chain.from_iterable(parts))
+            out.sort(key=_LOG_TIME)
+        self.held -= len(out)
+        if out[-1][1] > self.released_until:
+            self.released_until = out[-1][1]
+        return out
+
+    def held_counts(self) -> Dict[int, int]:
+        """Return channel id -> messages held now."""
+        counts: Dict[int, int] = {}
+        for run in self._runs:
+            for item in run:
+                counts[item[0]] = counts.get(item[0], 0) + 1
+        return counts
 
 
 def _serialise(*records: McapRecord) -> bytes:
@@ -374,7 +498,8 @@ class BagWriter:
 
     :meth:`write`, :meth:`channel_writer` and :meth:`tap` queue a message without the lock
     (one ``list.append``, atomic); every :data:`BATCH_MESSAGES` messages, and before any
-    other call reads or writes the file, the queue is packed into the chunk under the lock.
+    other call reads or writes the file, the queue is packed into the chunk under the lock,
+    through the :class:`ReorderWindow` if ``reorder_window`` > 0.
 
     Usage::
 
@@ -389,7 +514,8 @@ class BagWriter:
                  ros_distro: Optional[str] = None,
                  definitions: Optional[Callable[[str], MessageDefinition]] = None,
                  clock: Callable[[], float] = time.monotonic,
-                 zstd_level: int = DEFAULT_ZSTD_LEVEL) -> None:
+                 zstd_level: int = DEFAULT_ZSTD_LEVEL, reorder_window: float = 0.0,
+                 log_clock: Optional[Callable[[], int]] = None) -> None:
         """
         Create the bag directory and the MCAP file and write the header.
 
@@ -406,8 +532,15 @@ class BagWriter:
         :param clock: monotonic time source in seconds, for the flush period.
         :param zstd_level: zstd level of the chunks (``compression: zstd``), in [1, 22];
             default 1 as rosbag2; 3 gives mcap-python's file.
+        :param reorder_window: seconds of log time a message is held so that later-arriving
+            older ones are written before it (:class:`ReorderWindow`), in [0, 10]; 0 packs
+            the messages in arrival order.
+        :param log_clock: the current time in the log times' clock (ns), read by
+            :meth:`maybe_flush` when no newer message arrived since its previous call: held
+            messages are then released once it is the window past them, so that an idle
+            recording reaches the file.  None: only newer messages (and close) release.
         :raises ValueError: for an out-of-range ``chunk_size``/``flush_period``/``zstd_level``
-            or unknown ``compression``.
+            /``reorder_window`` or unknown ``compression``.
         :raises FileExistsError: if the bag already exists.
         """
         if compression not in COMPRESSIONS:
@@ -422,6 +555,10 @@ class BagWriter:
                 or not ZSTD_LEVELS[0] <= zstd_level <= ZSTD_LEVELS[1]:
             raise ValueError(f'zstd_level must be an integer in [{ZSTD_LEVELS[0]}, '
                              f'{ZSTD_LEVELS[1]}], got {zstd_level!r}')
+        if isinstance(reorder_window, bool) or not isinstance(reorder_window, (int, float)) \
+                or not REORDER_WINDOWS[0] <= reorder_window <= REORDER_WINDOWS[1]:
+            raise ValueError(f'reorder_window must be in [{REORDER_WINDOWS[0]:g}, '
+                             f'{REORDER_WINDOWS[1]:g}] s, got {reorder_window!r}')
         self.path = Path(bag_dir)
         self.mcap_name = mcap_name or default_mcap_name(self.path)
         self.mcap_path = self.path / self.mcap_name
@@ -439,7 +576,16 @@ class BagWriter:
         self._lock = threading.RLock()
         self._stream = open(self.mcap_path, 'xb')
         self._mcap = McapFile(self._stream, self.chunk_size, compression, zstd_level)
-        self._pending = self._mcap.pending      # messages written, not packed yet
+        #: The reorder window's length in seconds (0: none).
+        self.reorder_window = float(reorder_window)
+        self._log_clock = log_clock
+        self._newest_at_check = -1              # the window's newest log time at maybe_flush
+        self._reorder: Optional[ReorderWindow] = None
+        if reorder_window > 0:
+            self._reorder = ReorderWindow(round(reorder_window * 1e9))
+            self._pending: List[tuple] = []     # messages written, not in the window yet
+        else:
+            self._pending = self._mcap.pending  # messages written, not packed yet
         self._mcap.start(profile=PROFILE, library=LIBRARY)
         self._schemas: Dict[str, int] = {}
         self._channels: Dict[str, int] = {}
@@ -582,38 +728,97 @@ class BagWriter:
             if not self._closed and self._clock() - self._last_flush >= self.flush_period:
                 self._flush_locked()
 
-    def _pack_locked(self) -> None:
-        """Pack the queued messages into the chunk; once closed, drop them (taps)."""
+    def _pack_locked(self, release_all: bool = False, now_ns: int = -1) -> None:
+        """
+        Pack the queued messages into the chunk; once closed, drop them (taps).
+
+        With a reorder window the queue goes into the window first and what it releases (all
+        of it if `release_all`; those the window older than the newest log time or `now_ns`
+        otherwise) is packed, in log-time order.
+        """
         if self._closed:
             self._pending.clear()
-        else:
-            self._mcap.sync()
+            return
+        reorder = self._reorder
+        if reorder is not None:
+            pending = self._pending
+            n = len(pending)
+            if n:
+                batch = pending[:n]
+                del pending[:n]
+                reorder.push(batch)
+            released = reorder.release_all() if release_all else reorder.release(now_ns)
+            self._mcap.pending.extend(released)
+        self._mcap.sync()
+
+    @property
+    def held_messages(self) -> int:
+        """Return the messages held in the reorder window now (written at release)."""
+        with self._lock:
+            self._pack_locked()
+            return self._reorder.held if self._reorder is not None else 0
+
+    @property
+    def late_messages(self) -> int:
+        """Return the messages that arrived older than one already written (the window's)."""
+        return self._reorder.late if self._reorder is not None else 0
+
+    @property
+    def worst_late_ns(self) -> int:
+        """Return how far (ns) the latest-arriving late message was behind the written ones."""
+        return self._reorder.worst_late_ns if self._reorder is not None else 0
+
+    def late_report(self) -> str:
+        """Return a line saying how many messages came too late for the reorder window."""
+        return (f'{self.late_messages} messages arrived more than reorder_window '
+                f'({self.reorder_window:g} s) late (worst {self.worst_late_ns / 1e6:.1f} ms '
+                'behind): written out of log-time order')
 
     def maybe_flush(self) -> bool:
-        """Flush if ``flush_period`` has elapsed since the last flush; returns True if it did."""
+        """
+        Flush if ``flush_period`` has elapsed since the last flush; returns True if it did.
+
+        With a reorder window and a log clock, a recording that received nothing newer since
+        the previous call (idle) also releases what the log clock puts the window behind.
+        A busy one does not: its newest log time releases, and a clock release would make
+        the messages of a recorder that lags behind its publishers late.
+        """
         with self._lock:
             if self._closed or self._clock() - self._last_flush < self.flush_period:
                 return False
-            self._flush_locked()
+            now_ns = -1
+            reorder = self._reorder
+            if reorder is not None and self._log_clock is not None:
+                self._pack_locked()
+                if reorder.newest == self._newest_at_check:
+                    now_ns = self._log_clock()
+                self._newest_at_check = reorder.newest
+            self._flush_locked(now_ns=now_ns)
             return True
 
     def flush(self) -> None:
-        """Close the current chunk (if it holds messages) and write it to the OS, no fsync."""
+        """
+        Close the current chunk (if it holds messages) and write it to the OS, no fsync.
+
+        Everything held in the reorder window is written too (a message arriving afterwards
+        with an older log time is then late).
+        """
         with self._lock:
             if not self._closed:
-                self._flush_locked()
+                self._flush_locked(release_all=True)
 
-    def _flush_locked(self) -> None:
+    def _flush_locked(self, release_all: bool = False, now_ns: int = -1) -> None:
+        self._pack_locked(release_all, now_ns)
         self._mcap.flush()
         self._last_flush = self._clock()
 
     # -- metadata ------------------------------------------------------------------------
     @property
     def message_count(self) -> int:
-        """Return the number of messages written so far."""
+        """Return the number of messages written so far (those in the reorder window too)."""
         with self._lock:
             self._pack_locked()
-            return self._mcap.message_count
+            return self._mcap.message_count + (self._reorder.held if self._reorder else 0)
 
     @property
     def closed(self) -> bool:
@@ -621,19 +826,27 @@ class BagWriter:
         return self._closed
 
     def topic_counts(self) -> Dict[str, int]:
-        """Return messages written per topic."""
+        """Return messages written per topic (those in the reorder window too)."""
         with self._lock:
             self._pack_locked()
             counts = self._mcap.channel_message_counts()
-            return {name: counts.get(cid, 0) for name, cid in self._channels.items()}
+            held = self._reorder.held_counts() if self._reorder else {}
+            return {name: counts.get(cid, 0) + held.get(cid, 0)
+                    for name, cid in self._channels.items()}
 
     def metadata(self) -> BagMetadata:
-        """Return the bag metadata as of now (``bag_size`` = current MCAP file size)."""
+        """
+        Return the bag metadata as of now: the messages packed into the file so far.
+
+        ``bag_size`` is the current MCAP file size; messages held in the reorder window are
+        not counted until they are released.
+        """
         with self._lock:
             self._pack_locked()
             meta = self._meta
             count = meta.message_count = self._mcap.message_count
-            counts = self.topic_counts()
+            in_file = self._mcap.channel_message_counts()
+            counts = {name: in_file.get(cid, 0) for name, cid in self._channels.items()}
             for name, topic in self._topics.items():
                 topic.message_count = counts[name]
             meta.topics = list(self._topics.values())
@@ -667,6 +880,7 @@ class BagWriter:
             if self._closed:
                 return self.metadata()
             try:
+                self._pack_locked(release_all=True)
                 self._mcap.flush()
                 self._write_metadata_record()
                 self._mcap.finish()
