@@ -6,7 +6,9 @@ bytes, no deserialisation) to every new selected topic that has a publisher
 (:class:`~lie_regulator_ros.bag.recording.TopicSelection`), with the QoS adapted to the
 offers as rosbag2 does and keep_all history; the offers and the type hash (RIHS01) are
 stored with the topic.  Log time = the message's ``received_timestamp`` (or the node clock
-with ``use_sim_time``), publish time = its ``source_timestamp``.  Nothing is dropped on the
+with ``use_sim_time``), publish time = its ``source_timestamp``; payloads lose the DDS
+padding (:func:`~lie_regulator_ros.bag.padding.strip_padding`) and pass the writer's
+``reorder_window`` (the file in log-time order).  Nothing is dropped on the
 recorder's side: one callback per message on the EventsExecutor, keep_all, and Fast DDS's
 5000-sample reader cap lifted (:func:`~lie_regulator_ros.bag.recording.
 configure_fastdds_reader_limits`, before ``rclpy.init``).  In-process publishers can be
@@ -24,8 +26,10 @@ from typing import Any, Dict, List, Optional, Sequence
 
 from lie_regulator_ros.bag import qos as qos_mod
 from lie_regulator_ros.bag.metadata import BagMetadata
+from lie_regulator_ros.bag.padding import strip_padding
 from lie_regulator_ros.bag.recording import configure_fastdds_reader_limits
 from lie_regulator_ros.bag.recording import help_lines
+from lie_regulator_ros.bag.recording import open_bag
 from lie_regulator_ros.bag.recording import OPTIONS
 from lie_regulator_ros.bag.recording import RecorderConfigError
 from lie_regulator_ros.bag.recording import topic_entry
@@ -93,6 +97,7 @@ class Recorder(Node):
         self._lock = threading.Lock()
         self._writer: Optional[BagWriter] = None
         self._subs: Dict[str, Any] = {}
+        self._layouts: Dict[str, Any] = {}       # topic -> CdrLayout (padding removal)
         self._warned: set = set()
         self._dropped = 0
         self._paused = False
@@ -101,11 +106,9 @@ class Recorder(Node):
             self._config = cfg = validate_options(
                 declare_read_only(self, OPTIONS, RecorderConfigError))
             self._selection = TopicSelection(cfg['topics'], cfg['exclude_topics'])
-            self._writer = BagWriter(
-                cfg['bag_path'], chunk_size=cfg['chunk_size'], compression=cfg['compression'],
-                zstd_level=cfg['zstd_level'], flush_period=cfg['flush_period'],
-                custom_data={'recorder': 'lie_regulator_ros.recorder_node',
-                             **{str(k): str(v) for k, v in (custom_data or {}).items()}})
+            clock = self.get_clock()
+            self._writer = open_bag(cfg, custom_data, (lambda: clock.now().nanoseconds)
+                                    if self.get_parameter('use_sim_time').value else None)
         except BaseException:
             super().destroy_node()
             raise
@@ -263,6 +266,7 @@ class Recorder(Node):
             self._warn_once(key, text)
         self._writer.add_topic(name, type_name, entry.offers, entry.type_hash,
                                definition=entry.definition)
+        self._layouts[name] = entry.layout
         return msg_cls
 
     def _check_new_offers(self, name: str) -> None:
@@ -278,6 +282,7 @@ class Recorder(Node):
         write = self._writer.write
         use_clock = self.get_parameter('use_sim_time').value
         clock = self.get_clock()
+        layout = self._layouts.get(topic)
 
         def callback(data: bytes, info: Dict[str, Any]) -> None:
             if self._paused:
@@ -287,7 +292,8 @@ class Recorder(Node):
             if use_clock or received <= 0:
                 received = clock.now().nanoseconds
             try:
-                write(topic, data, received, info.get('source_timestamp') or received)
+                write(topic, strip_padding(data, layout), received,
+                      info.get('source_timestamp') or received)
             except ValueError:
                 self._dropped += 1  # a message taken after close(): nothing to write to
 
@@ -324,6 +330,8 @@ class Recorder(Node):
                 self.get_logger().info(
                     f"Closed bag '{self._writer.path}': {meta.message_count} messages on "
                     f'{len(meta.topics)} topics')
+                if self._writer.late_messages:
+                    self.get_logger().warning(self._writer.late_report())
                 return meta
             return self._writer.metadata()
 
