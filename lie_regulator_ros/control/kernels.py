@@ -13,12 +13,15 @@ Layouts (all float64 arrays, so that one call carries everything):
 * ``params`` (:data:`P_SIZE`): the law's constants, see :func:`pack_params` in
   :mod:`.regulator`;
 * ``refs`` (nu, 4): per direction (w_i, y_i^r);
-* ``stacked`` (6 + m rows), ``G`` (m, 3): per period, ``stacked @ delta = [C delta; C S
-  delta; A delta]`` and ``A delta + G beta`` is the exact ZOH update delta+ (A = expm(S dt),
-  G = 2 Psi C^T) or, in continuous time, delta' (A = S, G = 2 C^T).  ``stacked`` is stored
-  by rows of (column, value) pairs (:func:`sparse`): the harmonic exosystem's S, Phi and C
-  have at most three non-zeros per row, so a product costs 3 (6 + m) instead of (6 + m) m;
-* the regulator state (:func:`state_size`, m = the rows of ``stacked`` less 6): delta (m),
+* ``model`` = (rows, transition), ``G`` (m, 3): per period, ``rows @ delta = [C delta; C S
+  delta]``, ``transition @ delta = A delta`` and ``A delta + G beta`` is the exact ZOH update
+  delta+ (A = expm(S dt), G = 2 Psi C^T) or, in continuous time, delta' (A = S, G = 2 C^T).
+  Both are stored by rows of (column, value) pairs (:func:`sparse_model`), each block as
+  wide as its fullest row: the harmonic exosystem's C has three non-zeros per row, S one
+  and Phi two, so a product costs a few multiplications per row instead of m;
+* ``consts`` (:func:`pack`): all of these in one 2-D array, one block of rows each (params
+  in row 0), which :func:`unpack` splits into views without copying;
+* the regulator state (:func:`state_size`, m = the rows of the transition block): delta (m),
   attitude (9, row-major), last rate (3), last command (3), steps, has-last-rate,
   has-last-command, the disturbance estimate d_hat (3) (a longer buffer is read up to
   there);
@@ -39,12 +42,13 @@ from ..lie.jit import jit
 # params indices
 BACKSTEPPING, C_SIGMA, C_GAMMA, C_BETA, K_P, K_I, K_D = 0, 1, 2, 3, 4, 5, 6
 CONING, LINEAR_PREDICTION, ANTI_WINDUP, HAS_LIMIT, LIMIT, INERTIA, CC = 7, 8, 9, 10, 11, 14, 23
-NU, M, KS = 32, 33, 34
+#: the packed constants' shape: nu, m and the widths of the two sparse model blocks
+NU, M, KS, KA = 32, 33, 34, 41
 #: disturbance estimate: on/off, k_gamma, per-axis bound (3; inf = none)
 DISTURBANCE, K_GAMMA, D_LIMIT = 35, 36, 37
 #: the estimator attitude's weight kappa in the attitude used (:func:`measured_attitude`)
 ESTIMATOR_GAIN = 40
-P_SIZE = 41
+P_SIZE = 42
 #: Entries of a step's output after the next state: command 3, cost, Omega~ 3, Omega^c 3,
 #: saturated, held.
 INFO_SIZE = 13
@@ -187,8 +191,9 @@ def sparse(A: np.ndarray) -> np.ndarray:
 
     Pairs are in increasing column order and padded with (0, 0.0), so :func:`row_dot` adds
     the same products in the same order as a dense row product (the zeros add nothing).
-    The harmonic model has at most three non-zeros per row, so a product costs a fraction
-    of a dense one; the padding keeps the loop bounds fixed (bench/bench_regulator_step.py).
+    The padding keeps the loop bounds fixed (a loop ending at each row's own length is
+    slower), so a block should be stored on its own when its rows are sparser than the
+    others' (:func:`sparse_model`).
     """
     A = np.asarray(A, dtype=float)
     cols = [np.flatnonzero(row) for row in A]
@@ -198,6 +203,17 @@ def sparse(A: np.ndarray) -> np.ndarray:
         out[r, 0:2 * len(c):2] = c
         out[r, 1:2 * len(c):2] = A[r, c]
     return out
+
+
+def sparse_model(stacked: np.ndarray) -> tuple:
+    """
+    Return the internal model's blocks (rows, transition) of stacked = [C; C S; A], sparse.
+
+    rows = :func:`sparse` ([C; C S]) and transition = :func:`sparse` (A), each as wide as
+    its own fullest row: A (S or Phi) has one or two non-zeros per row where C has three.
+    """
+    stacked = np.asarray(stacked, dtype=float)
+    return sparse(stacked[:6]), sparse(stacked[6:])
 
 
 @jit(inline=True)
@@ -210,16 +226,15 @@ def row_dot(sp: np.ndarray, r: int, x: np.ndarray) -> float:
 
 
 @jit(inline=True)
-def model_rows(stacked: np.ndarray, delta: np.ndarray) -> tuple:
-    """Return (C delta, C S delta) from the first six rows of `stacked` (see module doc)."""
-    return ((row_dot(stacked, 0, delta), row_dot(stacked, 1, delta),
-             row_dot(stacked, 2, delta)),
-            (row_dot(stacked, 3, delta), row_dot(stacked, 4, delta),
-             row_dot(stacked, 5, delta)))
+def model_rows(model: tuple, delta: np.ndarray) -> tuple:
+    """Return (C delta, C S delta) from the rows block of `model` (see module doc)."""
+    rows = model[0]
+    return ((row_dot(rows, 0, delta), row_dot(rows, 1, delta), row_dot(rows, 2, delta)),
+            (row_dot(rows, 3, delta), row_dot(rows, 4, delta), row_dot(rows, 5, delta)))
 
 
 @jit(inline=True)
-def model_update(stacked: np.ndarray, G: np.ndarray, delta: np.ndarray, beta: tuple,
+def model_update(model: tuple, G: np.ndarray, delta: np.ndarray, beta: tuple,
                  innovate: bool, out: np.ndarray) -> None:
     """
     Write A delta + G beta (or A delta without innovation) into out (m,).
@@ -227,14 +242,15 @@ def model_update(stacked: np.ndarray, G: np.ndarray, delta: np.ndarray, beta: tu
     Sampled: the exact zero-order-hold update delta+ = Phi delta + 2 Psi C^T beta of the
     internal model (eq. delta_TH held over the period); continuous: delta' itself.
     """
+    transition = model[1]
     for r in range(delta.shape[0]):
-        acc = row_dot(stacked, 6 + r, delta)
+        acc = row_dot(transition, r, delta)
         if innovate:
             acc = acc + (G[r, 0] * beta[0] + G[r, 1] * beta[1] + G[r, 2] * beta[2])
         out[r] = acc
 
 
-@jit
+@jit(inline=True)
 def coning_increment(a: tuple, b: tuple, dt: float, coning: bool) -> tuple:
     """
     Rotation vector of one period from the rates at its two ends.
@@ -269,7 +285,7 @@ def disturbance_update(p: np.ndarray, dh: tuple, rate_error: tuple, dt: float,
             min(max(dh[2] + g * rate_error[2], -l2), l2))
 
 
-@jit
+@jit(inline=True)
 def propagate(p: np.ndarray, m: int, state: np.ndarray, rate: tuple, dt: float) -> tuple:
     """Gyro attitude estimate R_k = R_{k-1} exp(increment) (module regulator, item 1)."""
     R = so3.read9(state, m)
@@ -300,7 +316,7 @@ def measured_attitude(p: np.ndarray, m: int, state: np.ndarray, Rm: tuple, rate:
 
 
 @jit
-def hold(p: np.ndarray, stacked: np.ndarray, state: np.ndarray, rate: np.ndarray, dt: float,
+def hold(p: np.ndarray, model: tuple, state: np.ndarray, rate: np.ndarray, dt: float,
          out: np.ndarray) -> None:
     """
     Safe step: zero command, no innovation (delta+ = Phi delta, d_hat kept).
@@ -308,7 +324,7 @@ def hold(p: np.ndarray, stacked: np.ndarray, state: np.ndarray, rate: np.ndarray
     The gyro attitude is propagated with `rate` if it is finite, else with the last rate;
     the last command is forgotten (no extrapolation across a hold).
     """
-    m = stacked.shape[0] - 6
+    m = model[1].shape[0]
     r = so3.read3(rate, 0)
     valid = math.isfinite(r[0]) and math.isfinite(r[1]) and math.isfinite(r[2])
     if not valid:
@@ -318,7 +334,7 @@ def hold(p: np.ndarray, stacked: np.ndarray, state: np.ndarray, rate: np.ndarray
         R = propagate(p, m, state, r, dt)
     else:
         R = so3.read9(state, m)
-    model_update(stacked, stacked, state[:m], (0.0, 0.0, 0.0), False, out)
+    model_update(model, model[1], state[:m], (0.0, 0.0, 0.0), False, out)
     so3.write(out, m, R)
     so3.write(out, m + 9, r)
     so3.write(out, m + 12, (0.0, 0.0, 0.0))
@@ -334,7 +350,7 @@ def hold(p: np.ndarray, stacked: np.ndarray, state: np.ndarray, rate: np.ndarray
     write_tags(out, m)
 
 
-@jit
+@jit(inline=True)
 def command_output(p: np.ndarray, raw: tuple, state: np.ndarray, m: int) -> tuple:
     """
     Return (command sent, saturated): linear prediction, then per-axis saturation.
@@ -354,15 +370,20 @@ def command_output(p: np.ndarray, raw: tuple, state: np.ndarray, m: int) -> tupl
             min(max(out[2], -l2), l2)), saturated
 
 
-@jit
+@jit(inline=True)
 def unpack(consts: np.ndarray) -> tuple:
-    """Split :func:`pack` output into (params, refs (nu, 4), stacked (sparse), G (m, 3))."""
-    nu, m, ks = int(consts[NU]), int(consts[M]), int(consts[KS])
-    a = P_SIZE
-    b = a + 4 * nu
-    c = b + (6 + m) * ks
-    return (consts[:P_SIZE], consts[a:b].reshape((nu, 4)), consts[b:c].reshape((6 + m, ks)),
-            consts[c:c + 3 * m].reshape((m, 3)))
+    """
+    Split :func:`pack` output into (params, refs (nu, 4), model, G (m, 3)): views, no copy.
+
+    Slices of the 2-D array, not reshapes of a 1-D one: a reshape is a helper call per
+    block, on every step.
+    """
+    p = consts[0]
+    nu, m, kc, ka = int(p[NU]), int(p[M]), int(p[KS]), int(p[KA])
+    a = 1 + nu
+    b = a + 6
+    c = b + m
+    return p, consts[1:a, :4], (consts[a:b, :kc], consts[b:c, :ka]), consts[c:c + m, :3]
 
 
 def pack(params: np.ndarray, refs: np.ndarray, stacked: np.ndarray,
@@ -370,18 +391,27 @@ def pack(params: np.ndarray, refs: np.ndarray, stacked: np.ndarray,
     """
     Return the one constants array of :func:`node_step` (what :func:`unpack` splits).
 
-    stacked: the dense (6 + m, m) matrix; it is stored :func:`sparse`.
+    stacked: the dense (6 + m, m) matrix; it is stored :func:`sparse_model`.  One block of
+    rows per constant, left-aligned and zero-padded to the widest: params (row 0), refs,
+    the two model blocks, G.
     """
-    sp = sparse(stacked)
-    out = np.concatenate([params, refs.ravel(), sp.ravel(), np.ravel(G)])
-    out[NU], out[M], out[KS] = refs.shape[0], stacked.shape[1], sp.shape[1]
+    rows, transition = sparse_model(stacked)
+    blocks = [np.asarray(params, dtype=float)[None], np.asarray(refs, dtype=float), rows,
+              transition, np.asarray(G, dtype=float)]
+    out = np.zeros((sum(b.shape[0] for b in blocks), max(b.shape[1] for b in blocks)))
+    r = 0
+    for b in blocks:
+        out[r:r + b.shape[0], :b.shape[1]] = b
+        r += b.shape[0]
+    out[0, NU], out[0, M] = refs.shape[0], stacked.shape[1]
+    out[0, KS], out[0, KA] = rows.shape[1], transition.shape[1]
     return out
 
 
 _NO_ARRAY = np.zeros(0)
 
 
-@jit
+@jit(refcount=False)
 def node_step(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np.ndarray,
               dt: float, out: np.ndarray) -> int:
     """
@@ -393,7 +423,7 @@ def node_step(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np.nda
     return node_step_ext(consts, state, y, rate, dt, _NO_ARRAY, _NO_ARRAY, out)
 
 
-@jit
+@jit(inline=True)
 def node_step_ext(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np.ndarray,
                   dt: float, attitude: np.ndarray, feed: np.ndarray, out: np.ndarray) -> int:
     """
@@ -403,31 +433,31 @@ def node_step_ext(consts: np.ndarray, state: np.ndarray, y: np.ndarray, rate: np
     (nu, 3), rate not (3,), state not tagged (m, 3, 3), attitude neither empty nor (9,)),
     so the caller can refuse them; else 1 for a step, 0 for a hold.
     """
-    p, refs, stacked, G = unpack(consts)
-    m = stacked.shape[0] - 6
+    p, refs, model, G = unpack(consts)
+    m = model[1].shape[0]
     if (y.shape[0] != refs.shape[0] or y.shape[1] != 3 or rate.shape[0] != 3
             or not tags_ok(state, m) or out.shape[0] != m + 21 + INFO_SIZE + TAGS
             or (attitude.shape[0] != 0 and attitude.shape[0] != 9)
             or (feed.shape[0] != 0 and feed.shape[0] != 6)):
         return -1
-    return 1 if step(p, refs, stacked, G, state, y, rate, dt, attitude, feed, out) else 0
+    return 1 if step(p, refs, model, G, state, y, rate, dt, attitude, feed, out) else 0
 
 
 @jit
 def node_hold(consts: np.ndarray, state: np.ndarray, rate: np.ndarray, dt: float,
               out: np.ndarray) -> int:
     """:func:`hold` with its constants in one array (:func:`pack`); -1 for a bad layout."""
-    p, _, stacked, _ = unpack(consts)
-    m = stacked.shape[0] - 6
+    p, _, model, _ = unpack(consts)
+    m = model[1].shape[0]
     if (rate.shape[0] != 3 or not tags_ok(state, m)
             or out.shape[0] != m + 21 + INFO_SIZE + TAGS):
         return -1
-    hold(p, stacked, state, rate, dt, out)
+    hold(p, model, state, rate, dt, out)
     return 0
 
 
-@jit
-def step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
+@jit(inline=True)
+def step(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
          state: np.ndarray, y: np.ndarray, rate: np.ndarray, dt: float,
          attitude: np.ndarray, feed: np.ndarray, out: np.ndarray) -> bool:
     """
@@ -438,7 +468,7 @@ def step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
     Delta = Omega_d, Delta' = Omega_d', k_I unused, delta held) or an empty array.  A
     non-finite law output takes :func:`hold`.  Returns False when it held.
     """
-    m = stacked.shape[0] - 6
+    m = model[1].shape[0]
     om = so3.read3(rate, 0)
     if attitude.shape[0] == 9:
         R = measured_attitude(p, m, state, so3.read9(attitude, 0), om, dt)
@@ -448,13 +478,13 @@ def step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
     if feedforward:
         D, cs = so3.read3(feed, 0), so3.read3(feed, 3)
     else:
-        D, cs = model_rows(stacked, state[:m])
+        D, cs = model_rows(model, state[:m])
     # d_hat: the feedforward baseline neither uses nor learns it
     dh = (0.0, 0.0, 0.0) if feedforward else so3.read3(state, m + 18)
     command, beta, omega_c, rate_error, cost = law(p, refs, R, y, om, D, cs, not feedforward,
                                                    dh)
     if not math.isfinite(command[0] + command[1] + command[2] + beta[0] + beta[1] + beta[2]):
-        hold(p, stacked, state, rate, dt, out)
+        hold(p, model, state, rate, dt, out)
         return False
     sent, saturated = command_output(p, command, state, m)
     innovate = not (saturated and p[ANTI_WINDUP] != 0.0)
@@ -462,7 +492,7 @@ def step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
         for k in range(m):
             out[k] = state[k]
     else:
-        model_update(stacked, G, state[:m], beta, innovate, out)
+        model_update(model, G, state[:m], beta, innovate, out)
     if feedforward:
         so3.write(out, m + 18, so3.read3(state, m + 18))
     else:

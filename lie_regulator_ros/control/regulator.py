@@ -427,7 +427,11 @@ def model_matrices(exo: Exosystem, dt: Optional[float]) -> tuple[np.ndarray, np.
 
 
 _EMPTY = np.zeros(0)
-_F8 = np.dtype(np.float64)
+
+
+def _kernel_array(a: np.ndarray) -> np.ndarray:
+    """Return `a` (float64) as a writable C-contiguous array, the kernels' argument type."""
+    return a if a.flags.c_contiguous and a.flags.writeable else np.array(a, order='C')
 
 
 @dataclass(frozen=True, eq=False)
@@ -560,42 +564,37 @@ class SampledRegulator:
         """
         Build the compiled path of :meth:`step` as a closure (the node's hot path).
 
-        Everything it needs is bound as a local of the closure, so one call costs the
-        compiled kernel plus a few Python operations; __post_init__ binds it as the
-        instance's ``step`` (bench/bench_regulator_step.py measures it).
+        A call does only what the compiled step cannot: look up the constants of dt,
+        allocate the next state's buffer and wrap it (the next state, its info and the
+        command are views of that one buffer).  The argument types are checked by numba's
+        dispatcher, in C: :func:`.jit.lock` has stopped it compiling for new types, so an
+        input that is not a float64 C array (a list, an int array, a read-only or strided
+        view) raises TypeError at once and takes :meth:`_converting_step`, as do a given
+        attitude and a new dt; a shape the kernel refuses takes the numpy path, which
+        raises the error.  With the JIT disabled every call takes :meth:`_converting_step`.
         """
-        per_dt, consts_for = self._per_dt, self.kernel_constants
+        converting = self._converting_step
+        if not jit.ENABLED:
+            return converting
+        per_dt, numpy_step = self._per_dt, self._numpy_step
         out_len, info_off = self._out_len, self._info_off
         cmd_end = info_off + 3
-        numpy_step, attitude_arg = self._numpy_step, self._attitude_arg
-        node_step, node_step_ext = kernels.node_step, kernels.node_step_ext
-        empty, ndarray, asarray = np.empty, np.ndarray, np.asarray
-        f8, no_array = _F8, _EMPTY
+        node_step, empty = kernels.node_step, np.empty
         new_state = functools.partial(_new, RegulatorState)
         new_info = functools.partial(_new, _KernelStepInfo)
 
         def fast_step(state: RegulatorState, y: np.ndarray, rate: np.ndarray, dt: float,
                       attitude: Optional[np.ndarray] = None
                       ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
-            # The compiled step checks the shapes and the state's layout tags itself.
-            if type(y) is not ndarray or y.dtype is not f8:
-                y = asarray(y, dtype=float)
-            if type(rate) is not ndarray or rate.dtype is not f8:
-                rate = asarray(rate, dtype=float)
-            if y.ndim != 2 or rate.ndim != 1:
-                return numpy_step(state, y, rate, dt, attitude)
-            if type(dt) is not float:
-                dt = float(dt)
             consts = per_dt.get(dt)
-            if consts is None:
-                consts = consts_for(dt)
+            if consts is None or attitude is not None:
+                return converting(state, y, rate, dt, attitude)
             out = empty(out_len)
-            if attitude is None:
+            try:
                 ok = node_step(consts, state._buf, y, rate, dt, out)
-            else:
-                ok = node_step_ext(consts, state._buf, y, rate, dt, attitude_arg(attitude),
-                                   no_array, out)
-            if ok < 0:
+            except TypeError:           # no compiled step for these argument types
+                return converting(state, y, rate, dt, attitude)
+            if ok < 0:                  # shapes or state layout refused
                 return numpy_step(state, y, rate, dt, attitude)
             new = new_state()
             new._buf = out
@@ -604,6 +603,33 @@ class SampledRegulator:
             return out[info_off:cmd_end], new, info
 
         return fast_step
+
+    def _converting_step(self, state: RegulatorState, y: np.ndarray, rate: np.ndarray,
+                         dt: float, attitude: Optional[np.ndarray] = None
+                         ) -> tuple[np.ndarray, RegulatorState, StepInfo]:
+        """
+        :meth:`step` on the compiled kernel for any array-like inputs, converted first.
+
+        y and rate become writable float64 C arrays and dt a float, the one argument type
+        of ``kernels.node_step`` (locked to it after its first call, see
+        :meth:`_make_fast_step`); an attitude takes ``node_step_ext``.
+        """
+        y = np.asarray(y, dtype=float)
+        rate = np.asarray(rate, dtype=float)
+        if y.ndim != 2 or rate.ndim != 1:
+            return self._numpy_step(state, y, rate, dt, attitude)
+        y, rate, dt = _kernel_array(y), _kernel_array(rate), float(dt)
+        consts = self.kernel_constants(dt)
+        out = np.empty(self._out_len)
+        if attitude is None:
+            ok = kernels.node_step(consts, state._buf, y, rate, dt, out)
+            jit.lock(kernels.node_step)
+        else:
+            ok = kernels.node_step_ext(consts, state._buf, y, rate, dt,
+                                       self._attitude_arg(attitude), _EMPTY, out)
+        if ok < 0:
+            return self._numpy_step(state, y, rate, dt, attitude)
+        return _compiled_result(out)
 
     @staticmethod
     def _attitude_arg(attitude) -> np.ndarray:

@@ -39,7 +39,7 @@ ENABLED = not numba.config.DISABLE_JIT
 
 
 def jit(fn: Callable = None, *, parallel: bool = False, inline: bool = False,
-        nogil: bool = False) -> Callable:
+        nogil: bool = False, refcount: bool = True) -> Callable:
     """
     Compile `fn` with numba (cached, no fastmath; parallel=True for prange loops).
 
@@ -47,16 +47,34 @@ def jit(fn: Callable = None, *, parallel: bool = False, inline: bool = False,
     (``inline='always'``): no call, and no reference counting of the arrays passed, in the
     innermost loops.  nogil=True releases the GIL during the call: for the whole-trajectory
     kernels (other Python threads run meanwhile); the per-sample ones keep it (releasing and
-    taking it back would be a tenth of a regulator step).
+    taking it back would be a tenth of a regulator step).  refcount=False compiles without
+    numba's runtime (``_nrt=False``): the arrays passed from Python are borrowed, not
+    wrapped in a reference-counted record each (an allocation per argument) and counted
+    by atomic operations at every use; for a kernel that allocates no array, called
+    from Python on every sample.
     """
     def wrap(f: Callable) -> Callable:
         return numba.njit(cache=True, nogil=nogil, error_model='numpy', parallel=parallel,
-                          inline='always' if inline else 'never')(f)
+                          inline='always' if inline else 'never', _nrt=refcount)(f)
     return wrap if fn is None else wrap(fn)
 
 
 #: numba.prange: a parallel loop in a parallel kernel, range() with the JIT disabled.
 prange = numba.prange
+
+
+def lock(kernel: Callable) -> None:
+    """
+    Stop `kernel` compiling for new argument types (its compiled ones keep running).
+
+    numba's dispatcher then checks a call's argument types in C against the overloads it
+    has and raises TypeError for others at once, instead of compiling for them on a hot
+    path: a caller can pass its inputs unchecked and convert them only on that error.  A
+    no-op with the JIT disabled (plain Python functions).
+    """
+    disable = getattr(kernel, 'disable_compile', None)
+    if disable is not None and kernel.overloads:
+        disable()
 
 
 def sources_digest() -> str:

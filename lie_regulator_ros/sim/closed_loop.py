@@ -390,7 +390,7 @@ def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
     N, m = X0.shape[0], delta0.shape[-1]
     p, refs = pack_params(reg), pack_refs(meas)
     stacked, G = model_matrices(reg.internal_model, None)
-    stacked = reg_kernels.sparse(stacked)
+    model = reg_kernels.sparse_model(stacked)
     J = np.ascontiguousarray(scenario.plant.inertia, dtype=float).ravel()
     J_inv = np.ascontiguousarray(np.linalg.inv(scenario.plant.inertia), dtype=float).ravel()
     y_ring = np.ascontiguousarray(meas.y_ring, dtype=float)
@@ -411,7 +411,7 @@ def _continuous_so3(scenario: Scenario, n: int, dt: float, X0: np.ndarray,
     w_rec = w if w.shape[1] == m else np.zeros((T, 0))
     met = np.zeros((T, N, 3))
     states = np.zeros((T, N, 21 + m)) if full_state else np.zeros((0, 0, 0))
-    consts = (p, refs, stacked, G, y_ring, J, J_inv, rigid, xr_inv)
+    consts = (p, refs, model, G, y_ring, J, J_inv, rigid, xr_inv)
 
     def stages(k0: int, k1: int, Rd: np.ndarray) -> np.ndarray:
         # the shared reference, integrated once for the batch (sim.kernels.reference_stages)

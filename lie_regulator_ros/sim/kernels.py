@@ -247,8 +247,8 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
     (m), w (m_w), command (3), Omega^c (3), the regulator's attitude after its step (9).
     Noise, offset and eps arrays are empty when there is none.
     """
-    p, refs, stacked, G = reg.unpack(consts)
-    m = stacked.shape[0] - 6
+    p, refs, model, G = reg.unpack(consts)
+    m = model[1].shape[0]
     mw = w.shape[0]
     nu = y_ring.shape[0]
     y = np.empty((nu, 3))
@@ -278,9 +278,9 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
             R_est, _ = attitude_estimate(R, so3.read3(eps[i], 0) if eps.shape[0] > 0
                                          else zero)
             so3.write(att, 0, R_est)
-            reg.step(p, refs, stacked, G, gs, y, rate, dt, att, no_array, out)
+            reg.step(p, refs, model, G, gs, y, rate, dt, att, no_array, out)
         else:
-            reg.step(p, refs, stacked, G, gs, y, rate, dt, no_array, no_array, out)
+            reg.step(p, refs, model, G, gs, y, rate, dt, no_array, no_array, out)
         cmd = (out[L + reg.CMD], out[L + reg.CMD + 1], out[L + reg.CMD + 2])
         if k % every == 0 or k == n:
             r = rec[k // every if k % every == 0 else n // every + 1]
@@ -314,7 +314,7 @@ def sampled_run(consts: np.ndarray, gs: np.ndarray, ps: np.ndarray, rd: np.ndarr
 
 
 @jit(inline=True)
-def continuous_field(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
+def continuous_field(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
                      y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
                      R: tuple, Rd: tuple, om: tuple, delta: np.ndarray, y: np.ndarray,
                      delta_dot: np.ndarray) -> tuple:
@@ -322,15 +322,16 @@ def continuous_field(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np
     Return (xi_R, Omega') of the closed loop and write delta' into delta_dot.
 
     The law (Proposition 3, or 2 for a kinematic plant) at the true state, continuous-time
-    internal model (stacked = [C; C S; S] stored sparse, G = 2 C^T); rigid body: xi_R =
+    internal model (model = [C; C S] and S, :func:`..control.kernels.sparse_model`; G = 2
+    C^T); rigid body: xi_R =
     Omega, Omega' = J^-1 (Gamma - Omega x J Omega); kinematic: xi_R = Omega^c.  y: (nu, 3)
     scratch.  (The reference's own velocity R_d^T Omega_d is in :func:`reference_stages`.)
     """
     body_directions(R, Rd, y_ring, y)
-    D, cs = reg.model_rows(stacked, delta)
+    D, cs = reg.model_rows(model, delta)
     rate = om if rigid else (0.0, 0.0, 0.0)
     command, beta, _, _, _ = reg.law(p, refs, R, y, rate, D, cs, True, (0.0, 0.0, 0.0))
-    reg.model_update(stacked, G, delta, beta, True, delta_dot)
+    reg.model_update(model, G, delta, beta, True, delta_dot)
     if not rigid:
         return command, (0.0, 0.0, 0.0)
     o0, o1, o2 = om
@@ -378,7 +379,7 @@ def reference_stages(Rd0: np.ndarray, vel: np.ndarray, h: float, out: np.ndarray
 
 
 @jit
-def rkmk4_step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
+def rkmk4_step(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
                y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
                ref: np.ndarray, ref_next: np.ndarray, z: np.ndarray, h: float, y: np.ndarray,
                work: np.ndarray) -> None:
@@ -396,7 +397,7 @@ def rkmk4_step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarr
     delta = z[21:]
     ds = work[4]
     hh = 0.5 * h
-    a1, k1 = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid, R,
+    a1, k1 = continuous_field(p, refs, model, G, y_ring, j, ji, rigid, R,
                               so3.read9(ref[0], 0), om, delta, y, work[0])
     # stages 2, 3, 4 at c = h/2, h/2, h: theta = c dexp^-1 of the last stage, Omega and
     # delta advanced by c times the last stage's slope; (b + c) kept for the RK4 weights
@@ -407,7 +408,7 @@ def rkmk4_step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarr
         th = so3.scale(c, da)
         for i in range(m):
             ds[i] = delta[i] + c * work[s - 1, i]
-        a, k = continuous_field(p, refs, stacked, G, y_ring, j, ji, rigid,
+        a, k = continuous_field(p, refs, model, G, y_ring, j, ji, rigid,
                                 so3.mul(R, so3.exp(th[0], th[1], th[2])),
                                 so3.read9(ref[s], 0), so3.axpy(om, c, k), ds, y, work[s])
         da = so3.dexpinv(th, a)
@@ -432,7 +433,7 @@ def rkmk4_step(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarr
 
 
 @jit
-def metrics(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, y_ring: np.ndarray,
+def metrics(p: np.ndarray, refs: np.ndarray, model: tuple, y_ring: np.ndarray,
             xr_inv: np.ndarray, rigid: bool, z: np.ndarray, w: np.ndarray,
             y: np.ndarray) -> tuple:
     """
@@ -450,7 +451,7 @@ def metrics(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, y_ring: np.nda
     rerr = math.nan
     if rigid:
         body_directions(R, Rd, y_ring, y)
-        D, cs = reg.model_rows(stacked, delta)
+        D, cs = reg.model_rows(model, delta)
         om = (z[18], z[19], z[20])
         _, _, oc, _, _ = reg.law(p, refs, R, y, om, D, cs, True, (0.0, 0.0, 0.0))
         x0, x1, x2 = om[0] - oc[0], om[1] - oc[1], om[2] - oc[2]
@@ -463,7 +464,7 @@ def metrics(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, y_ring: np.nda
 
 
 @jit(parallel=True, nogil=True)
-def continuous_chunk(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np.ndarray,
+def continuous_chunk(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
                      y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
                      xr_inv: np.ndarray, ref: np.ndarray, w_rec: np.ndarray, k0: int, k1: int,
                      n: int, dt: float, every: int, Z: np.ndarray, met: np.ndarray,
@@ -485,11 +486,11 @@ def continuous_chunk(p: np.ndarray, refs: np.ndarray, stacked: np.ndarray, G: np
         for k in range(k0, k1 + 1):
             if k % every == 0 or k == n:
                 row = k // every if k % every == 0 else (n // every) + 1
-                a, r, e = metrics(p, refs, stacked, y_ring, xr_inv, rigid, z, w_rec[row], y)
+                a, r, e = metrics(p, refs, model, y_ring, xr_inv, rigid, z, w_rec[row], y)
                 met[row, b, 0], met[row, b, 1], met[row, b, 2] = a, r, e
                 if states.shape[0] > 0:
                     states[row, b, :] = z
             if k == k1:
                 break
-            rkmk4_step(p, refs, stacked, G, y_ring, j, ji, rigid, ref[k - k0],
+            rkmk4_step(p, refs, model, G, y_ring, j, ji, rigid, ref[k - k0],
                        ref[k - k0 + 1, 0], z, dt, y, work)

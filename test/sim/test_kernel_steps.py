@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 from lie_regulator_ros import lie
 from lie_regulator_ros.config import load_scenario, scenario_with
 from lie_regulator_ros.control import so3 as laws
-from lie_regulator_ros.control.kernels import sparse
+from lie_regulator_ros.control.kernels import sparse_model
 from lie_regulator_ros.control.measurements import so3_body_measurements
 from lie_regulator_ros.control.regulator import (model_matrices, pack_params, pack_refs,
                                                  SampledRegulator)
@@ -134,7 +134,7 @@ def test_rkmk4_step_equals_numpy_reference(seed, omega, h, law):
     J = np.ascontiguousarray(scenario.plant.inertia).ravel()
     J_inv = np.linalg.inv(scenario.plant.inertia).ravel()
     y_ring = np.ascontiguousarray(reg.measurements.y_ring)
-    kernels.rkmk4_step(p, refs, sparse(stacked), G, y_ring, J, J_inv, True, stages[0],
+    kernels.rkmk4_step(p, refs, sparse_model(stacked), G, y_ring, J, J_inv, True, stages[0],
                        stages[1, 0], z, h, np.empty((2, 3)),
                        np.empty((5, m)))
     np.testing.assert_allclose(z[0:9].reshape(3, 3), R_ref[0], rtol=0, atol=1e-12)
