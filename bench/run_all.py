@@ -41,6 +41,8 @@ BENCHMARKS: list[Benchmark] = [
     Benchmark('replay', 'bag replay --rate 1 vs 2, recorder overhead on the demo loop'),
     Benchmark('ros_lockstep', 'ROS lockstep loop vs the rclpy ping-pong floor; recorder cost'),
     Benchmark('ros_realtime', 'ROS real-time loop at 500 Hz and 1 kHz: latency, missed periods'),
+    Benchmark('external_recorder', 'an external recorder_node on the lockstep loop and the '
+                                   '1 kHz real-time loop: rate, loss, log-time order', 900.0),
     Benchmark('shutdown', 'spin_until wake and timeout wall times; SIGINT to exit of the '
                           'three executables'),
 ]

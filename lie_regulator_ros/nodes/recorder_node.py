@@ -291,9 +291,9 @@ class Recorder(Node):
             received = info.get('received_timestamp') or 0
             if use_clock or received <= 0:
                 received = clock.now().nanoseconds
-            try:
-                write(topic, strip_padding(data, layout), received,
-                      info.get('source_timestamp') or received)
+            try:   # MCAP sequence: the publisher's sequence number (a gap = a lost message)
+                write(topic, strip_padding(data, layout), received, info.get('source_timestamp')
+                      or received, (info.get('publication_sequence_number') or 0) & 0xFFFFFFFF)
             except ValueError:
                 self._dropped += 1  # a message taken after close(): nothing to write to
 

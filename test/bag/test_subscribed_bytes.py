@@ -178,3 +178,12 @@ def test_several_subscribed_topics_are_written_in_log_time_order(tmp_path, ros_c
     for topic in topics:
         assert [deserialize_message(m.data, Float64).data for m in reader.messages([topic])] \
             == [float(k) for k in range(count)]
+    # Each message's MCAP sequence is its publisher's sequence number: consecutive, none
+    # lost (what bench_external_recorder counts losses by).
+    sequences = {topic: [] for topic in topics}
+    with open(next(bag.glob('*.mcap')), 'rb') as stream:
+        for _, channel, message in make_reader(stream).iter_messages(topics=topics):
+            sequences[channel.topic].append(message.sequence)
+    for topic, values in sequences.items():
+        assert sorted(values) == list(range(min(values), min(values) + count)), topic
+        assert min(values) >= 1, topic
