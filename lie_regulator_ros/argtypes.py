@@ -1,7 +1,8 @@
-"""Argparse value types shared by the command-line tools (clear messages, finite values)."""
+"""Argparse value types and the standalone runner shared by the command-line tools."""
 
 import argparse
 import math
+from typing import Any, Callable, Optional, Sequence
 
 
 def positive_float(text: str) -> float:
@@ -39,3 +40,17 @@ def _number(text: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f'{text!r} must be finite')
     return value
+
+
+def run_subcommands(description: str, register: Callable[[Any], None],
+                    argv: Optional[Sequence[str]] = None) -> int:
+    """
+    Run one subcommand standalone: `register(subparsers)` adds them, `argv` picks one.
+
+    Each subcommand's parser has a ``handler`` default (its function of the parsed
+    arguments, returning the exit code), as ``lie-regulator`` registers them.
+    """
+    parser = argparse.ArgumentParser(prog='lie-regulator', description=description)
+    register(parser.add_subparsers(dest='command', required=True))
+    args = parser.parse_args(argv)
+    return args.handler(args)

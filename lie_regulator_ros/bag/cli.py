@@ -23,6 +23,7 @@ import json
 import sys
 from typing import Any, Optional, Sequence
 
+from lie_regulator_ros.argtypes import run_subcommands
 from lie_regulator_ros.bag.info import bag_info
 from lie_regulator_ros.bag.info import format_bag_info
 from lie_regulator_ros.bag.reader import BagError
@@ -92,10 +93,7 @@ def add_subcommands(subparsers: Any) -> None:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run one of these subcommands standalone; ``argv`` excludes the program name."""
-    parser = argparse.ArgumentParser(prog='lie-regulator', description='Bag storage tools.')
-    add_subcommands(parser.add_subparsers(dest='command', required=True))
-    args = parser.parse_args(argv)
-    return args.handler(args)
+    return run_subcommands('Bag storage tools.', add_subcommands, argv)
 
 
 if __name__ == '__main__':

@@ -24,6 +24,7 @@ import sys
 from typing import Any, Optional, Sequence
 
 from lie_regulator_ros.argtypes import non_negative_float, positive_float, positive_int
+from lie_regulator_ros.argtypes import run_subcommands
 from lie_regulator_ros.bag import cli as storage_cli
 from lie_regulator_ros.bag.reader import BagError
 import yaml
@@ -200,10 +201,7 @@ def add_subcommands(subparsers: Any) -> None:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run one bag subcommand standalone; ``argv`` excludes the program name."""
-    parser = argparse.ArgumentParser(prog='lie-regulator', description='Bag tools.')
-    add_subcommands(parser.add_subparsers(dest='command', required=True))
-    args = parser.parse_args(argv)
-    return args.handler(args)
+    return run_subcommands('Bag tools.', add_subcommands, argv)
 
 
 if __name__ == '__main__':
