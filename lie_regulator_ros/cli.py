@@ -8,15 +8,18 @@ Subcommands::
     lie-regulator compare CONFIG.yaml [--duration S] [--dt S] [--mode M] [--out DIR]
     lie-regulator montecarlo CONFIG.yaml --n N [--duration S] [--seed K] [--out DIR]
                              [--threshold E] [--weights W1,W2,...] [--no-equilibria]
+    lie-regulator campaign CAMPAIGN.yaml [--out DIR] [--scheduler ADDRESS | --workers N |
+                           --in-process] [--chunk N] [--fresh] [--map X,Y ...]
     lie-regulator demo [CONFIG.yaml] ...        (ROS 2 nodes; needs rclpy)
     lie-regulator bag-info | bag-recover BAG    (bag storage; no ROS)
     lie-regulator replay BAG ...                 (republish a bag; needs rclpy)
     lie-regulator plot BAG [--out DIR]           (the paper's figures from a bag)
     lie-regulator replay-regulator BAG [--params-file CONFIG] [-p NAME=VALUE] [--out BAG2]
 
-simulate, compare, montecarlo, bag-info and bag-recover need no ROS: rclpy (with the
+simulate, compare, montecarlo, campaign, bag-info and bag-recover need no ROS: rclpy (with the
 nodes and the tools on top of them, :mod:`lie_regulator_ros.tools`) is imported only when a
-subcommand that needs it runs, and matplotlib only when a figure is drawn.  Exit codes: 0
+subcommand that needs it runs, matplotlib only when a figure is drawn and dask.distributed
+only when a campaign runs on a cluster.  Exit codes: 0
 success, 1 runtime failure, 2 bad arguments or a bad scenario file (the message names the
 offending key, no traceback).  A progress bar (tqdm) is drawn on stderr for runs longer
 than a couple of seconds when stderr is a terminal (never when CI is set).
@@ -24,6 +27,7 @@ than a couple of seconds when stderr is a terminal (never when CI is set).
 
 import argparse
 import datetime
+import logging
 import os
 from pathlib import Path
 import sys
@@ -34,6 +38,7 @@ from lie_regulator_ros.config import load_scenario
 from lie_regulator_ros.config import scenario_with
 from lie_regulator_ros.scenario_files import DEFAULT_DEMO_CONFIG
 from lie_regulator_ros.scenario_files import default_demo_config
+from lie_regulator_ros.sim import campaign as campaigns
 from lie_regulator_ros.sim.closed_loop import simulate
 from lie_regulator_ros.sim.experiments import compare
 from lie_regulator_ros.sim.experiments import equilibrium_escape
@@ -316,6 +321,98 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- campaign
+def _map_pair(text: str) -> tuple[str, str]:
+    parts = [v.strip() for v in text.split(',')]
+    if len(parts) != 2 or not all(parts):
+        raise argparse.ArgumentTypeError(f'{text!r}: expected two swept parameters X,Y, e.g. '
+                                         f'plant.inertia[0],regulator.k_i')
+    return parts[0], parts[1]
+
+
+def _campaign_client(args: argparse.Namespace) -> tuple[Any, Any, str]:
+    """Return (client, cluster, description) for --in-process, --scheduler or a LocalCluster."""
+    if args.in_process:
+        return None, None, f'in process ({os.cpu_count()} cores)'
+    # dask.distributed: imported only when a campaign runs on a cluster (a heavy import)
+    from distributed import Client
+    if args.scheduler:
+        try:
+            client = Client(args.scheduler, timeout=args.connect_timeout)
+        except (OSError, TimeoutError) as err:
+            raise UsageError(f'--scheduler: cannot connect to {args.scheduler}: {err}') from None
+        workers = len(client.scheduler_info().get('workers', {}))
+        return client, None, f'scheduler {args.scheduler} ({workers} workers)'
+    # the scheduler runs in this process: its INFO lines would bury the progress bar
+    logging.getLogger('distributed').setLevel(logging.WARNING)
+    cluster = campaigns.local_cluster(args.workers)
+    client = Client(cluster)
+    return client, cluster, (f'LocalCluster on 127.0.0.1, {len(cluster.workers)} worker '
+                             f'processes x 1 thread')
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    """Run a robustness campaign (resumable), then write its tables and robustness maps."""
+    # matplotlib: imported only by the commands that draw figures
+    from .sim.campaign_plots import map_file_name, plot_robustness_map
+    try:
+        camp = campaigns.load_campaign(args.campaign)
+        maps = camp.maps if not args.map else campaigns.map_pairs(camp, args.map)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    out = Path(args.out) if args.out else Path('runs') / f'{camp.name}-campaign'
+    n = len(camp.points) * camp.attitudes
+    print(f'{camp.name}: {len(camp.points)} points x {camp.attitudes} initial attitudes = {n} '
+          f'trajectories of {camp.duration:g} s ({camp.mode}), '
+          f'{camp.total_steps() / 1e6:.1f} M trajectory-steps, seed {camp.seed}')
+    try:
+        done = campaigns.prepare_output(camp, out, fresh=args.fresh)
+    except campaigns.CampaignError as err:
+        raise UsageError(str(err)) from None
+    already = sum(b - a for ranges in done.values() for a, b in ranges)
+    if already:
+        print(f'resuming in {out}: {already} of {n} trajectories already done')
+    client, cluster, where = _campaign_client(args)
+    try:
+        print(f'running on {where}')
+        with ProgressBar(f'campaign {camp.name}', delay=0.5) as bar:
+            stats = campaigns.run_campaign(camp, out, client, progress=bar, chunk=args.chunk)
+            bar(1.0)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    table = campaigns.finish(camp, out)
+    if table is None:
+        raise RuntimeError(f'{out}: chunks are missing after the run')
+    data = {c: table[c].to_numpy(zero_copy_only=False) for c in table.column_names}
+    files = ['trajectories.parquet', 'points.parquet', 'points.csv']
+    for x, y in maps:
+        others = [c for c in camp.columns if c not in (x, y)]
+        png = plot_robustness_map(
+            data, x, y, others, out / map_file_name(x, y),
+            f'{camp.name}: {n} trajectories, {camp.duration:g} s {camp.mode}, converged: max '
+            f'tr(I - R_e) over the last {camp.window:g} s < {camp.threshold:g}', camp.threshold)
+        files.append(png.name)
+    result = campaigns.write_report(camp, out, stats, files)
+    o = result['overall']
+    print(f'ran {stats.trajectories_run} trajectories in {stats.wall_s:.1f} s '
+          f'({stats.steps_per_s / 1e6:.2f} M trajectory-steps/s), '
+          f'{already} skipped as done')
+    print(f'converged: {o["n_converged"]}/{n} = {100 * o["converged_fraction"]:.1f} %; '
+          f'points with every trajectory converged: {o["points_all_converged"]}/'
+          f'{len(camp.points)}')
+    for label in ('best_point', 'worst_point'):
+        p = o[label]
+        params = ', '.join(f'{k} = {v:.4g}' for k, v in p['parameters'].items())
+        err = p['max_attitude_error_window_median']
+        print(f'{label.replace("_", " ")}: {params}: converged '
+              f'{100 * p["converged_fraction"]:.0f} %, median max tr(I-R_e) {err:.3g}')
+    print(f'wrote {out}/campaign.json and {", ".join(files)}')
+    return 0
+
+
 # --------------------------------------------------------------------------- demo
 def run_demo(argv: Sequence[str]) -> int:
     """Parse the demo's own arguments and run it (imports the ROS demo lazily)."""
@@ -403,6 +500,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--per-equilibrium', type=positive_int, default=4, metavar='K',
                    help='random perturbation directions per equilibrium (default 4)')
     p.set_defaults(handler=cmd_montecarlo)
+
+    p = sub.add_parser('campaign', help='robustness campaign: parameter sweeps x initial '
+                                        'attitudes, on Dask',
+                       description='Run every (parameter point, initial attitude) trajectory '
+                                   'of a campaign file on a dask.distributed cluster (a '
+                                   'LocalCluster over all cores by default), in chunks '
+                                   'written to DIR/parts as they finish; a rerun resumes. '
+                                   'Writes DIR/trajectories.parquet, points.parquet, '
+                                   'points.csv, campaign.json and robustness maps.')
+    p.add_argument('campaign', metavar='CAMPAIGN.yaml', help='campaign file')
+    p.add_argument('--out', metavar='DIR',
+                   help='output directory (default runs/<campaign>-campaign; a rerun into '
+                        'the same directory skips the chunks done)')
+    where = p.add_mutually_exclusive_group()
+    where.add_argument('--scheduler', metavar='ADDRESS',
+                       help='use an existing dask.distributed scheduler (e.g. '
+                            'tcp://10.0.0.5:8786; workers: one process per core, '
+                            '--nthreads 1, with this package installed)')
+    where.add_argument('--workers', type=positive_int, metavar='N',
+                       help='LocalCluster worker processes (default: every core)')
+    where.add_argument('--in-process', action='store_true',
+                       help='no Dask: run the chunks in this process, each parallel over '
+                            'all cores')
+    p.add_argument('--connect-timeout', type=positive_float, default=30.0, metavar='S',
+                   help='--scheduler: seconds to wait for the connection (default 30)')
+    p.add_argument('--chunk', type=positive_int, metavar='N',
+                   help="trajectories per task (default: the file's chunk); the results "
+                        'do not depend on it')
+    p.add_argument('--fresh', action='store_true',
+                   help='remove the parts of another campaign in DIR and start afresh')
+    p.add_argument('--map', type=_map_pair, action='append', metavar='X,Y',
+                   help="draw the robustness map over X and Y (repeatable; default: the "
+                        "file's maps, else every pair)")
+    p.set_defaults(handler=cmd_campaign)
 
     p = sub.add_parser('demo', help=_LAZY_HELP['demo'], add_help=False,
                        description=_LAZY_HELP['demo'] + '; see lie-regulator demo --help.')

@@ -48,7 +48,7 @@ ROS_PACKAGES = frozenset({
     'rcl_interfaces', 'rclpy', 'rosgraph_msgs', 'rosidl_runtime_py', 'sensor_msgs',
     'std_msgs', 'diagnostic_msgs', 'type_description_interfaces'})
 #: Third-party modules that may be imported inside a function: optional or heavy.
-LAZY_OK = ROS_PACKAGES | {'matplotlib'}
+LAZY_OK = ROS_PACKAGES | {'matplotlib', 'distributed', 'dask'}
 #: The layers that must import without ROS.
 ROS_FREE = ('lie', 'control', 'config', 'sim', 'bag')
 
