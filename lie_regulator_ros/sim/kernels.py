@@ -319,21 +319,23 @@ def continuous_field(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarra
                      R: tuple, Rd: tuple, om: tuple, delta: np.ndarray, y: np.ndarray,
                      delta_dot: np.ndarray) -> tuple:
     """
-    Return (xi_R, Omega') of the closed loop and write delta' into delta_dot.
+    Return (xi_R, Omega', Omega^c) of the closed loop and write delta' into delta_dot.
 
     The law (Proposition 3, or 2 for a kinematic plant) at the true state, continuous-time
     internal model (model = [C; C S] and S, :func:`..control.kernels.sparse_model`; G = 2
     C^T); rigid body: xi_R =
-    Omega, Omega' = J^-1 (Gamma - Omega x J Omega); kinematic: xi_R = Omega^c.  y: (nu, 3)
-    scratch.  (The reference's own velocity R_d^T Omega_d is in :func:`reference_stages`.)
+    Omega, Omega' = J^-1 (Gamma - Omega x J Omega); kinematic: xi_R = Omega^c.  Omega^c =
+    R^T C delta + k_p/2 sigma is the virtual rate the metric |Omega - Omega^c| uses
+    (:func:`metrics`).  y: (nu, 3) scratch.  (The reference's own velocity R_d^T Omega_d
+    is in :func:`reference_stages`.)
     """
     body_directions(R, Rd, y_ring, y)
     D, cs = reg.model_rows(model, delta)
     rate = om if rigid else (0.0, 0.0, 0.0)
-    command, beta, _, _, _ = reg.law(p, refs, R, y, rate, D, cs, True, (0.0, 0.0, 0.0))
+    command, beta, oc, _, _ = reg.law(p, refs, R, y, rate, D, cs, True, (0.0, 0.0, 0.0))
     reg.model_update(model, G, delta, beta, True, delta_dot)
     if not rigid:
-        return command, (0.0, 0.0, 0.0)
+        return command, (0.0, 0.0, 0.0), oc
     o0, o1, o2 = om
     jo0 = j[0] * o0 + j[1] * o1 + j[2] * o2
     jo1 = j[3] * o0 + j[4] * o1 + j[5] * o2
@@ -342,7 +344,7 @@ def continuous_field(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarra
     g1 = command[1] - (o2 * jo0 - o0 * jo2)
     g2 = command[2] - (o0 * jo1 - o1 * jo0)
     return om, (ji[0] * g0 + ji[1] * g1 + ji[2] * g2, ji[3] * g0 + ji[4] * g1 + ji[5] * g2,
-                ji[6] * g0 + ji[7] * g1 + ji[8] * g2)
+                ji[6] * g0 + ji[7] * g1 + ji[8] * g2), oc
 
 
 @jit(nogil=True)
@@ -378,27 +380,25 @@ def reference_stages(Rd0: np.ndarray, vel: np.ndarray, h: float, out: np.ndarray
     so3.write(out[vel.shape[0], 0], 0, Rd)
 
 
-@jit
-def rkmk4_step(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
-               y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
-               ref: np.ndarray, ref_next: np.ndarray, z: np.ndarray, h: float, y: np.ndarray,
-               work: np.ndarray) -> None:
+@jit(inline=True)
+def rkmk4_stages(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
+                 y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
+                 ref2: tuple, ref3: tuple, ref4: tuple, R: tuple, om: tuple,
+                 delta: np.ndarray, a1: tuple, k1: tuple, h: float, y: np.ndarray,
+                 work: np.ndarray) -> tuple:
     """
-    Advance one trajectory z = (R, R_d, Omega, delta) by one RKMK4 step of size h.
+    Finish one RKMK4 step of (R, Omega, delta) from its first stage; return (R, Omega).
 
     The RK4 tableau in the algebra with the left-trivialised dexp^-1 of :mod:`..lie.kernels`
-    (the scheme of :func:`.integrators.so3_rkmk4_step`), the update X exp(theta); the
-    reference's stage values ref (4, 9) and next value ref_next (9,) come from
-    :func:`reference_stages`.  work: (5, m) scratch (four stage slopes and a stage delta).
+    (the scheme of :func:`.integrators.so3_rkmk4_step`), the update X exp(theta).  The
+    first stage (a1, k1, and delta' in work[0]) is :func:`continuous_field` at the step's
+    start, which the caller has evaluated (its Omega^c also gives the metrics there);
+    ref2 .. ref4: R_d at stages 2 to 4 (:func:`reference_stages`).  delta is advanced in
+    place; work: (5, m) scratch (four stage slopes and a stage delta).
     """
-    m = z.shape[0] - 21
-    R = so3.read9(z, 0)
-    om = (z[18], z[19], z[20])
-    delta = z[21:]
+    m = delta.shape[0]
     ds = work[4]
     hh = 0.5 * h
-    a1, k1 = continuous_field(p, refs, model, G, y_ring, j, ji, rigid, R,
-                              so3.read9(ref[0], 0), om, delta, y, work[0])
     # stages 2, 3, 4 at c = h/2, h/2, h: theta = c dexp^-1 of the last stage, Omega and
     # delta advanced by c times the last stage's slope; (b + c) kept for the RK4 weights
     da, k = a1, k1
@@ -408,9 +408,10 @@ def rkmk4_step(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
         th = so3.scale(c, da)
         for i in range(m):
             ds[i] = delta[i] + c * work[s - 1, i]
-        a, k = continuous_field(p, refs, model, G, y_ring, j, ji, rigid,
-                                so3.mul(R, so3.exp(th[0], th[1], th[2])),
-                                so3.read9(ref[s], 0), so3.axpy(om, c, k), ds, y, work[s])
+        Rd = ref2 if s == 1 else ref3 if s == 2 else ref4
+        a, k, _ = continuous_field(p, refs, model, G, y_ring, j, ji, rigid,
+                                   so3.mul(R, so3.exp(th[0], th[1], th[2])), Rd,
+                                   so3.axpy(om, c, k), ds, y, work[s])
         da = so3.dexpinv(th, a)
         if s == 1:
             mid_a, mid_k = da, k
@@ -420,47 +421,109 @@ def rkmk4_step(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
     hs = h / 6.0
     tha = (hs * (a1[0] + 2.0 * mid_a[0] + da[0]), hs * (a1[1] + 2.0 * mid_a[1] + da[1]),
            hs * (a1[2] + 2.0 * mid_a[2] + da[2]))
-    l1, l2, l3, l4 = work[0], work[1], work[2], work[3]
     if rigid:
-        z[18] = om[0] + hs * (k1[0] + 2.0 * mid_k[0] + k[0])
-        z[19] = om[1] + hs * (k1[1] + 2.0 * mid_k[1] + k[1])
-        z[20] = om[2] + hs * (k1[2] + 2.0 * mid_k[2] + k[2])
+        om = (om[0] + hs * (k1[0] + 2.0 * mid_k[0] + k[0]),
+              om[1] + hs * (k1[1] + 2.0 * mid_k[1] + k[1]),
+              om[2] + hs * (k1[2] + 2.0 * mid_k[2] + k[2]))
     for i in range(m):
-        delta[i] = delta[i] + hs * (l1[i] + 2.0 * (l2[i] + l3[i]) + l4[i])
-    so3.write(z, 0, so3.mul(R, so3.exp(tha[0], tha[1], tha[2])))
-    for i in range(9):
-        z[9 + i] = ref_next[i]
+        delta[i] = delta[i] + hs * (work[0, i] + 2.0 * (work[1, i] + work[2, i]) + work[3, i])
+    return so3.mul(R, so3.exp(tha[0], tha[1], tha[2])), om
 
 
 @jit
-def metrics(p: np.ndarray, refs: np.ndarray, model: tuple, y_ring: np.ndarray,
-            xr_inv: np.ndarray, rigid: bool, z: np.ndarray, w: np.ndarray,
-            y: np.ndarray) -> tuple:
+def rkmk4_step(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
+               y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
+               ref: np.ndarray, ref_next: np.ndarray, z: np.ndarray, h: float, y: np.ndarray,
+               work: np.ndarray) -> None:
     """
-    Return (tr(I - R_e), |Omega - Omega^c|, |w - delta|) of one state z.
+    Advance one trajectory z = (R, R_d, Omega, delta) by one RKMK4 step of size h, in place.
 
-    R_e = R^T R_d X_r^-1; Omega^c = R^T C delta + k_p/2 sigma (NaN for a kinematic plant);
-    w: the exosystem's state at that instant.
+    :func:`continuous_field` at the start, then :func:`rkmk4_stages`; the reference's stage
+    values ref (4, 9) and next value ref_next (9,) come from :func:`reference_stages`.
+    work: (5, m) scratch.
     """
-    R, Rd = so3.read9(z, 0), so3.read9(z, 9)
+    R = so3.read9(z, 0)
+    om = (z[18], z[19], z[20])
+    delta = z[21:]
+    a1, k1, _ = continuous_field(p, refs, model, G, y_ring, j, ji, rigid, R,
+                                 so3.read9(ref[0], 0), om, delta, y, work[0])
+    R, om = rkmk4_stages(p, refs, model, G, y_ring, j, ji, rigid, so3.read9(ref[1], 0),
+                         so3.read9(ref[2], 0), so3.read9(ref[3], 0), R, om, delta, a1, k1,
+                         h, y, work)
+    so3.write(z, 0, R)
+    so3.write(z, 9, so3.read9(ref_next, 0))
+    so3.write(z, 18, om)
+
+
+@jit(inline=True)
+def metrics(xr_inv: np.ndarray, rigid: bool, R: tuple, Rd: tuple, om: tuple, oc: tuple,
+            delta: np.ndarray, w_rec: np.ndarray, row: int) -> tuple:
+    """
+    Return (tr(I - R_e), |Omega - Omega^c|, |w - delta|) of one state.
+
+    R_e = R^T R_d X_r^-1; Omega^c = R^T C delta + k_p/2 sigma (from :func:`continuous_field`
+    at this state; NaN for a kinematic plant); w = w_rec[row], the exosystem's state at
+    that instant.
+    """
     E = so3.mul(so3.mul((R[0], R[3], R[6], R[1], R[4], R[7], R[2], R[5], R[8]), Rd),
                 so3.read9(xr_inv, 0))
     att = 3.0 - (E[0] + E[4] + E[8])
-    m = z.shape[0] - 21
-    delta = z[21:]
     rerr = math.nan
     if rigid:
-        body_directions(R, Rd, y_ring, y)
-        D, cs = reg.model_rows(model, delta)
-        om = (z[18], z[19], z[20])
-        _, _, oc, _, _ = reg.law(p, refs, R, y, om, D, cs, True, (0.0, 0.0, 0.0))
         x0, x1, x2 = om[0] - oc[0], om[1] - oc[1], om[2] - oc[2]
         rerr = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     acc = 0.0
-    for i in range(min(m, w.shape[0])):
-        d = w[i] - delta[i]
+    for i in range(min(delta.shape[0], w_rec.shape[1])):
+        d = w_rec[row, i] - delta[i]
         acc += d * d
     return att, rerr, math.sqrt(acc)
+
+
+@jit(nogil=True, refcount=False)
+def trajectory(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
+               y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
+               xr_inv: np.ndarray, ref: np.ndarray, w_rec: np.ndarray, k0: int, k1: int,
+               n: int, dt: float, every: int, Z: np.ndarray, b: int, met: np.ndarray,
+               states: np.ndarray, work: np.ndarray, y: np.ndarray) -> None:
+    """
+    Advance trajectory b of Z from step k0 to k1 of n, recording (:func:`continuous_chunk`).
+
+    The state lives in local values for the whole chunk (R and Omega as floats, delta in a
+    scratch array) and Z[b] is written once at the end, so a step touches no shared memory
+    but the read-only constants and its metrics; ref: the flat stage values (4 x 9 per step).
+    """
+    m = Z.shape[1] - 21
+    delta = work[5]
+    for i in range(m):
+        delta[i] = Z[b, 21 + i]
+    R = so3.read9(Z[b], 0)
+    om = (Z[b, 18], Z[b, 19], Z[b, 20])
+    Rd = R
+    for k in range(k0, k1 + 1):
+        o = 36 * (k - k0)
+        Rd = so3.read9(ref, o)
+        a1, s1, oc = continuous_field(p, refs, model, G, y_ring, j, ji, rigid, R, Rd, om,
+                                      delta, y, work[0])
+        if k % every == 0 or k == n:
+            row = k // every if k % every == 0 else (n // every) + 1
+            a, r, e = metrics(xr_inv, rigid, R, Rd, om, oc, delta, w_rec, row)
+            met[row, b, 0], met[row, b, 1], met[row, b, 2] = a, r, e
+            if states.shape[0] > 0:
+                so3.write(states[row, b], 0, R)
+                so3.write(states[row, b], 9, Rd)
+                so3.write(states[row, b], 18, om)
+                for i in range(m):
+                    states[row, b, 21 + i] = delta[i]
+        if k == k1:
+            break
+        R, om = rkmk4_stages(p, refs, model, G, y_ring, j, ji, rigid, so3.read9(ref, o + 9),
+                             so3.read9(ref, o + 18), so3.read9(ref, o + 27), R, om, delta,
+                             a1, s1, dt, y, work)
+    so3.write(Z[b], 0, R)
+    so3.write(Z[b], 9, Rd)
+    so3.write(Z[b], 18, om)
+    for i in range(m):
+        Z[b, 21 + i] = delta[i]
 
 
 @jit(parallel=True, nogil=True)
@@ -476,21 +539,12 @@ def continuous_chunk(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarra
     from the R_d of step k0); w_rec (T, m) the exosystem
     state at the recorded instants (k % every == 0 and k = n); met (T, N, 3) receives the
     metrics of :func:`metrics` there and states (T, N, 21 + m), if not empty, the states.
+    One parallel iteration runs one whole trajectory (:func:`trajectory`).
     """
-    N = Z.shape[0]
+    flat = ref.reshape(ref.size)
     m = Z.shape[1] - 21
-    for b in prange(N):
-        z = Z[b]
+    for b in prange(Z.shape[0]):
+        work = np.empty((6, m))
         y = np.empty((y_ring.shape[0], 3))
-        work = np.empty((5, m))
-        for k in range(k0, k1 + 1):
-            if k % every == 0 or k == n:
-                row = k // every if k % every == 0 else (n // every) + 1
-                a, r, e = metrics(p, refs, model, y_ring, xr_inv, rigid, z, w_rec[row], y)
-                met[row, b, 0], met[row, b, 1], met[row, b, 2] = a, r, e
-                if states.shape[0] > 0:
-                    states[row, b, :] = z
-            if k == k1:
-                break
-            rkmk4_step(p, refs, model, G, y_ring, j, ji, rigid, ref[k - k0],
-                       ref[k - k0 + 1, 0], z, dt, y, work)
+        trajectory(p, refs, model, G, y_ring, j, ji, rigid, xr_inv, flat, w_rec, k0, k1, n,
+                   dt, every, Z, b, met, states, work, y)
