@@ -577,8 +577,7 @@ class SampledRegulator:
         if not jit.ENABLED:
             return converting
         per_dt, numpy_step = self._per_dt, self._numpy_step
-        out_len, info_off = self._out_len, self._info_off
-        cmd_end = info_off + 3
+        out_len, command = self._out_len, slice(self._info_off, self._info_off + 3)
         node_step, empty = kernels.node_step, np.empty
         new_state = functools.partial(_new, RegulatorState)
         new_info = functools.partial(_new, _KernelStepInfo)
@@ -600,7 +599,7 @@ class SampledRegulator:
             new._buf = out
             info = new_info()
             info._buf = out
-            return out[info_off:cmd_end], new, info
+            return out[command], new, info
 
         return fast_step
 
