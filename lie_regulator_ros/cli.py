@@ -393,7 +393,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         png = plot_robustness_map(
             data, x, y, others, out / map_file_name(x, y),
             f'{camp.name}: {n} trajectories, {camp.duration:g} s {camp.mode}, converged: max '
-            f'tr(I - R_e) over the last {camp.window:g} s < {camp.threshold:g}', camp.threshold)
+            f'tr(I - R_e) over the last {camp.window:g} s < {camp.threshold:g}', camp.threshold,
+            grid=[s.column for s in camp.sweeps if not s.random])
         files.append(png.name)
     result = campaigns.write_report(camp, out, stats, files)
     o = result['overall']
