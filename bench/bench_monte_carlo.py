@@ -108,7 +108,9 @@ def run(quick: bool) -> dict:
     dt = scenario.sim_dt
     duration = 0.2 if quick else 1.0
     n_loop = 20 if quick else 100
-    reps = {1: 3, 100: 3, 10_000: 1}
+    # medians of 3 fresh processes at every size: on a shared machine one run of the
+    # judged size can land in a busy second
+    reps = {1: 3, 100: 3, 10_000: 3}
     cpu0, wall0 = time.process_time(), time.perf_counter()
     # Loop baseline: both single-trajectory options probed, the faster one used.
     probe = initial_poses(3)
