@@ -9,7 +9,8 @@ import yaml
 from lie_regulator_ros.config import check_value, load_scenario, PARAMETERS, ypr_to_matrix
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
-SCENARIOS = sorted(p.name for p in CONFIG.glob('*.yaml'))
+#: The shipped scenario files (campaign_*.yaml are campaign files: test/sim/test_campaign.py).
+SCENARIOS = sorted(p.name for p in CONFIG.glob('*.yaml') if not p.name.startswith('campaign_'))
 
 
 @pytest.mark.parametrize('name', SCENARIOS)

@@ -220,7 +220,9 @@ def test_fuzz_realtime_message_handling(ros_context):
           f'{stats["steps"]} steps ({stats["holds"]} safe holds); rejected by reason '
           f'{node.gate.counts}')
     assert len(examples) >= 300
-    assert stats['steps'] > stats['holds'] > 0
+    # Both paths were exercised.  Their ratio is not asserted: the stamps are relative to
+    # the wall clock, so a loaded machine turns more inputs stale (holds).
+    assert stats['steps'] > 0 and stats['holds'] > 0
 
 
 def test_fuzz_vehicle_estimator_message_handling(ros_context):
