@@ -766,7 +766,6 @@ class RunStats:
     """What one :func:`run_campaign` call did: tasks, trajectory-steps, times (s)."""
 
     tasks_total: int = 0
-    tasks_skipped_ranges: int = 0
     tasks_run: int = 0
     trajectories_run: int = 0
     trajectory_steps_run: int = 0

@@ -170,9 +170,11 @@ def _map(fig: Figure, ax, xv: np.ndarray, yv: np.ndarray, value: np.ndarray, sty
                     ax.text(i, j, text.format(v), ha='center', va='center', fontsize=7,
                             color='w')
     else:
-        ax.scatter(px[shown.mask], py[shown.mask], marker='x', color='0.5', s=30)
-        im = ax.scatter(px, py, c=shown, marker='s', s=70, edgecolors='k', linewidths=0.3,
-                        **style)
+        bad = np.ma.getmaskarray(shown)                   # NaN cells: grey crosses
+        ax.scatter(px[bad], py[bad], marker='x', color='0.5', s=30)
+        ok = ~bad
+        im = ax.scatter(px[ok], py[ok], c=value[ok], marker='s', s=70, edgecolors='k',
+                        linewidths=0.3, **style)
         pad = 0.04 * (np.ptp(xv) or 1.0)
         if not cat_x:
             ax.set_xlim(xv.min() - pad, xv.max() + pad)
