@@ -38,6 +38,8 @@ BENCHMARKS: list[Benchmark] = [
                                 'transcription'),
     Benchmark('simulator', "paper's 400 s scenario: package vs solve_ivp RK45"),
     Benchmark('monte_carlo', 'batched Monte-Carlo vs a loop of single trajectories'),
+    Benchmark('campaign', 'robustness campaign: 2 Dask workers vs 1, Dask vs in process, '
+                          'the shipped example', timeout_s=1500.0),
     Benchmark('replay', 'bag replay --rate 1 vs 2, recorder overhead on the demo loop'),
     Benchmark('ros_lockstep', 'ROS lockstep loop vs the rclpy ping-pong floor; recorder cost'),
     Benchmark('ros_realtime', 'ROS real-time loop at 500 Hz and 1 kHz: latency, missed periods'),
