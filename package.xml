@@ -36,6 +36,9 @@
   <!-- numba compiles the numeric kernels (rosdep key python3-numba). -->
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- Robustness campaigns (lie-regulator campaign, ROS-free and optional for the nodes):
+       dask.distributed runs them and pyarrow writes their Parquet tables; both come from
+       PyPI, pinned in requirements.txt (no rosdep key is declared for them here). -->
   <!-- The MCAP writer needs the `mcap` Python library (with zstandard and lz4).
        rosdistro has no python3-mcap / python3-zstandard key; the pip key
        mcap-ros2-support installs mcap (and with it zstandard and lz4) from PyPI.
