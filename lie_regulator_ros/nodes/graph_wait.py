@@ -9,7 +9,7 @@ every topic of the loop, at most a timeout; this class holds that rule without R
 plant node hands it the graph as plain names).
 """
 
-from typing import Callable, Iterable, List, Optional, Sequence, Tuple
+from typing import Callable, Iterable, List, Optional, Sequence, Set, Tuple, Union
 
 #: Topics of every node that no loop message goes through.
 IGNORED_TOPICS = frozenset({'/rosout', '/parameter_events'})
@@ -25,16 +25,18 @@ class WaitForNodes:
         self.deadline: Optional[float] = None
         self.gave_up: List[str] = []
 
-    def missing(self, topics: Iterable[str],
+    def missing(self, topics: Union[Iterable[str], Callable[[], Iterable[str]]],
                 subscribers: Callable[[str], Iterable[Tuple[str, str]]]) -> List[str]:
         """
         Return '<node> on <topic>' for each named node not subscribed to a loop topic.
 
-        subscribers(topic) gives the (namespace, name) of the nodes subscribed to it.
-        Nothing is missing once the wait has given up (:meth:`expired`).
+        `topics` (or topics(), called only when there is a node to wait for) are the loop's
+        topics; subscribers(topic) gives the (namespace, name) of the nodes subscribed to
+        it.  Nothing is missing once the wait has given up (:meth:`expired`).
         """
         if not self.names:
             return []
+        topics = topics() if callable(topics) else topics
         out = []
         for topic in sorted(set(topics) - IGNORED_TOPICS):
             present = set()
@@ -67,3 +69,21 @@ class WaitForNodes:
                     f'{", ".join(self.gave_up)}; starting without them')
         return (f'wait_for_nodes {self.names}: waiting up to {self.timeout:g} s for a '
                 'subscription on every topic of the loop')
+
+
+def peer_topics(peers: Iterable[Tuple[str, str]],
+                topics_of: Callable[[str, str], Iterable[str]]) -> Set[str]:
+    """
+    Return the topics the (name, namespace) peers publish, as topics_of(name, namespace) says.
+
+    Never raises: a peer the graph cannot list yet (discovery in progress; rclpy raises for a
+    node name it does not know) gives a placeholder topic nobody subscribes to, so that the
+    wait goes on until the graph is complete.
+    """
+    out: Set[str] = set()
+    for name, namespace in peers:
+        try:
+            out.update(topics_of(name, namespace))
+        except Exception:  # noqa: B902 - any graph error: the peer is not listed yet
+            out.add(f'(the topics of {namespace.rstrip("/")}/{name}, not listed yet)')
+    return out

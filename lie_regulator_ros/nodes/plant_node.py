@@ -42,7 +42,7 @@ from ..sim.components import PlantState, SampledPlant
 from ..sim.plant_timing import CommandTimeout, StartDelay
 from ..sim.sensors import SensorErrors
 from . import cdr
-from .graph_wait import WaitForNodes
+from .graph_wait import peer_topics, WaitForNodes
 from .loop_node import LoopNode
 from .messages import BODY_FRAME, direction_topic, WORLD_FRAME
 from .process import run_node
@@ -179,17 +179,15 @@ class PlantNode(LoopNode):
                 need = max(need, 1)
             if pub.get_subscription_count() < need:
                 missing.append(pub.topic_name)
-        return missing + self.waiting.missing(self._loop_topics(), lambda topic: [
+        return missing + self.waiting.missing(self._loop_topics, lambda topic: [
             (e.node_namespace, e.node_name) for e in self.get_subscriptions_info_by_topic(topic)])
 
     def _loop_topics(self) -> set[str]:
         """Return the plant's topics and those of the nodes publishing what it takes."""
-        topics = {pub.topic_name for pub in self.publishers}
-        for sub in self._subs_dirs + [self._sub_cmd]:
-            for peer in self.get_publishers_info_by_topic(sub.topic_name):
-                topics.update(name for name, _ in self.get_publisher_names_and_types_by_node(
-                    peer.node_name, peer.node_namespace))
-        return topics
+        peers = {(e.node_name, e.node_namespace) for s in self._subs_dirs + [self._sub_cmd]
+                 for e in self.get_publishers_info_by_topic(s.topic_name)}
+        return {pub.topic_name for pub in self.publishers} | peer_topics(peers, lambda n, ns: [
+            topic for topic, _ in self.get_publisher_names_and_types_by_node(n, ns)])
 
     def start(self) -> None:
         """Start the lockstep loop: publish /clock of step 0."""

@@ -9,7 +9,7 @@ the wait gives up once after its timeout, keeping what was missing for the log.
 import pytest
 
 from lie_regulator_ros import config
-from lie_regulator_ros.nodes.graph_wait import WaitForNodes
+from lie_regulator_ros.nodes.graph_wait import peer_topics, WaitForNodes
 
 SUBSCRIBERS = {'/clock': [('/', 'recorder'), ('/', 'regulator')],
                'imu': [('/', 'regulator')],
@@ -54,3 +54,22 @@ def test_good_wait_for_nodes():
     assert values['wait_for_nodes'] == ['recorder', '/ns/rec_2']
     with pytest.raises(ValueError, match='plant.wait_for_nodes_timeout: must be > 0'):
         config.resolve('plant', {'wait_for_nodes_timeout': 0.0})
+
+
+def test_topics_are_listed_only_when_waiting_and_a_half_known_peer_keeps_the_wait():
+    def never(*_):
+        raise AssertionError('the graph must not be queried without a node to wait for')
+
+    assert WaitForNodes([], 10.0).missing(never, never) == []
+
+    def topics_of(name, namespace):
+        if name == 'regulator':
+            raise RuntimeError('cannot find node name')     # discovery in progress
+        return ['reference/direction_0']
+
+    topics = peer_topics([('exosystem', '/'), ('regulator', '/')], topics_of)
+    assert 'reference/direction_0' in topics and len(topics) == 2
+    wait = WaitForNodes(['recorder'], 10.0)
+    missing = wait.missing(lambda: topics, lambda topic: [('/', 'recorder')]
+                           if topic == 'reference/direction_0' else [])
+    assert missing == ['recorder on (the topics of /regulator, not listed yet)'], missing
