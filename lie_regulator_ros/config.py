@@ -656,15 +656,20 @@ class Scenario:
     y_ring: np.ndarray = field(repr=False, default=None)
 
 
-def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
-    """Read a ros2 params file into {section: {name: value}} (sections without namespace)."""
+def read_yaml(path: str | Path, what: str, error: type = ValueError) -> Any:
+    """Return the YAML document in `path`; `error` '<path>: <what> not found' or not YAML."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        return yaml.safe_load(path.read_text())
     except FileNotFoundError:
-        raise ValueError(f'{path}: scenario file not found') from None
+        raise error(f'{path}: {what} not found') from None
     except yaml.YAMLError as exc:
-        raise ValueError(f'{path}: not valid YAML: {exc}') from None
+        raise error(f'{path}: not valid YAML: {exc}') from None
+
+
+def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a ros2 params file into {section: {name: value}} (sections without namespace)."""
+    data = read_yaml(path, 'scenario file')
     if not isinstance(data, dict):
         raise ValueError(f'{path}: expected a mapping of node sections at the top level')
     out: dict[str, dict[str, Any]] = {}

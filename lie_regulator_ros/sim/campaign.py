@@ -75,10 +75,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 from scipy.spatial.transform import Rotation
-import yaml
 
 from ..config import build_input_limits, build_scenario, check_value, load_scenario
-from ..config import PARAMETERS, ParamSpec, resolve, Scenario, SECTIONS, SHARED
+from ..config import PARAMETERS, ParamSpec, read_yaml, resolve, Scenario, SECTIONS, SHARED
 from . import closed_loop
 from .experiments import record_step, settling_times
 from .report import write_json
@@ -262,12 +261,7 @@ def _json_default(obj: Any) -> Any:
 def load_campaign(path: str | Path) -> Campaign:
     """Load and validate a campaign file; CampaignError naming the bad key otherwise."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise CampaignError(f'{path}: campaign file not found') from None
-    except yaml.YAMLError as exc:
-        raise CampaignError(f'{path}: not valid YAML: {exc}') from None
+    data = read_yaml(path, 'campaign file', CampaignError)
     if not isinstance(data, dict):
         raise CampaignError(f'{path}: expected a mapping of campaign keys at the top level '
                             f'(known: {", ".join(_TOP_LEVEL)})')
