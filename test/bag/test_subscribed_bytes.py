@@ -58,6 +58,14 @@ rclpy.try_shutdown(context=context)
 """
 
 
+def _finish(proc):
+    """Tell the publisher process it is done (if it still runs) and wait for it."""
+    if proc.poll() is None:
+        proc.stdin.write('done\n')
+        proc.stdin.flush()
+    proc.wait(timeout=30)
+
+
 def test_subscribed_payloads_are_rclpy_bytes(tmp_path, ros_context, ros_env, executor,
                                              spin_until):
     env = dict(ros_env)
@@ -81,10 +89,7 @@ def test_subscribed_payloads_are_rclpy_bytes(tmp_path, ros_context, ros_env, exe
         recorder.close()
     finally:
         recorder.destroy_node()
-        if proc.poll() is None:
-            proc.stdin.write('done\n')
-            proc.stdin.flush()
-        proc.wait(timeout=30)
+        _finish(proc)
 
     messages = {t: [m.data for m in BagReader(bag).messages([t])] for t in topics}
     # Byte for byte what rclpy serialises (a tap stores), at every length modulo 4.
@@ -166,10 +171,7 @@ def test_several_subscribed_topics_are_written_in_log_time_order(tmp_path, ros_c
         recorder.close()
     finally:
         recorder.destroy_node()
-        if proc.poll() is None:
-            proc.stdin.write('done\n')
-            proc.stdin.flush()
-        proc.wait(timeout=30)
+        _finish(proc)
     order = bag_info(bag)['log_time_order']
     assert order['messages'] == 4 * count and order['chunks'] > 10
     assert recorder._writer.late_messages == 0
