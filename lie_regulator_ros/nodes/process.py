@@ -12,7 +12,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Callable, Optional, Sequence, Union
+from typing import Any, Callable, Iterable, Optional, Sequence, Union
 
 import rclpy
 from rclpy.clock import Clock
@@ -23,6 +23,7 @@ from rclpy.executors import Executor
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
@@ -206,20 +207,20 @@ def _arm_watchdog(grace: float) -> bool:
 FLUSH_TIMEOUT_S = 5.0
 
 
-def flush_publishers(nodes: Sequence[Node], timeout: float) -> list[str]:
+def flush_publishers(publishers: Iterable[Publisher], timeout: float) -> list[str]:
     """
     Wait until every reliable publisher's messages are acknowledged, at most `timeout` s.
 
     Returns the topics still unacknowledged.  Destroying a publisher drops what its
-    subscribers have not acknowledged, so a process that ends by itself flushes first.
+    subscribers have not acknowledged, so a process that ends by itself (a finished
+    simulation, the end of a replay) flushes first.
     """
     deadline = time.monotonic() + timeout
     late = []
-    for node in nodes:
-        for pub in node.publishers:
-            left = max(0.0, deadline - time.monotonic())
-            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
-                late.append(pub.topic_name)
+    for pub in publishers:
+        left = max(0.0, deadline - time.monotonic())
+        if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+            late.append(pub.topic_name)
     return late
 
 
@@ -274,7 +275,8 @@ def run_node(prog: str, description: str, section: Union[str, Sequence[str]],
                 future.done() for future in ends))
             # Stages on stderr, so that a shutdown that hangs shows where.
             if not stop.is_set() and context.ok():
-                unacked = flush_publishers(nodes, FLUSH_TIMEOUT_S)
+                unacked = flush_publishers([p for n in nodes for p in n.publishers],
+                                           FLUSH_TIMEOUT_S)
                 print(f'{prog}: finished' + (f'; not acknowledged within {FLUSH_TIMEOUT_S:g}'
                                              f' s: {", ".join(unacked)}' if unacked else ''),
                       file=sys.stderr, flush=True)

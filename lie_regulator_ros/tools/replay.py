@@ -27,8 +27,8 @@ from lie_regulator_ros.bag import qos as qos_mod
 from lie_regulator_ros.bag.reader import BagMessage
 from lie_regulator_ros.bag.reader import BagReader
 from lie_regulator_ros.bag.rostypes import import_message_type
+from lie_regulator_ros.nodes.process import flush_publishers
 import rclpy
-from rclpy.duration import Duration
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -268,13 +268,8 @@ class BagPlayer:
         Destroying a publisher drops what its subscribers have not received yet; call this
         before :meth:`close` when the last messages matter.  Returns True if all acked.
         """
-        deadline = self._wall() + timeout
         pubs = list(self.publishers.values()) + ([self._clock_pub] if self._clock_pub else [])
-        for pub in pubs:
-            left = max(0.0, deadline - self._wall())
-            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
-                return False
-        return True
+        return not flush_publishers(pubs, timeout)
 
     def close(self) -> None:
         """Stop and destroy the publishers and the timer (the node stays)."""
