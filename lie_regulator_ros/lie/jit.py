@@ -3,8 +3,10 @@ The one compiler of the per-sample kernels: numba, cached on disk, with a Python
 
 Every scalar kernel of the package (:mod:`.kernels`, ``control.kernels``, ``sim.kernels``)
 is decorated with :func:`jit`, i.e. ``numba.njit(cache=True, error_model='numpy')``
-without fastmath, so the compiled code rounds like the Python
-source it is compiled from.
+without fastmath, so the compiled code rounds like the Python source it is compiled from;
+the one exception is the continuous simulator's trajectory kernel (``simulate`` in mode
+continuous, Monte-Carlo), which may fuse multiply-adds (``contract``: the same operations,
+rounded once instead of twice).
 
 * **Fallback.** ``NUMBA_DISABLE_JIT=1`` (numba's own switch) makes every kernel plain
   Python on floats and tuples: the same source, the same results to round-off.  The
@@ -39,7 +41,7 @@ ENABLED = not numba.config.DISABLE_JIT
 
 
 def jit(fn: Callable = None, *, parallel: bool = False, inline: bool = False,
-        nogil: bool = False, refcount: bool = True) -> Callable:
+        nogil: bool = False, refcount: bool = True, contract: bool = False) -> Callable:
     """
     Compile `fn` with numba (cached, no fastmath; parallel=True for prange loops).
 
@@ -51,11 +53,15 @@ def jit(fn: Callable = None, *, parallel: bool = False, inline: bool = False,
     numba's runtime (``_nrt=False``): the arrays passed from Python are borrowed, not
     wrapped in a reference-counted record each (an allocation per argument) and counted
     by atomic operations at every use; for a kernel that allocates no array, called
-    from Python on every sample.
+    from Python on every sample.  contract=True lets LLVM fuse a multiply and an add into
+    one FMA instruction (fastmath's 'contract' flag only: no reassociation, NaN and inf
+    kept), rounding once where the source rounds twice; for the continuous trajectory
+    kernel, whose results then differ from the interpreted source's in the last bits.
     """
     def wrap(f: Callable) -> Callable:
         return numba.njit(cache=True, nogil=nogil, error_model='numpy', parallel=parallel,
-                          inline='always' if inline else 'never', _nrt=refcount)(f)
+                          inline='always' if inline else 'never', _nrt=refcount,
+                          fastmath={'contract'} if contract else False)(f)
     return wrap if fn is None else wrap(fn)
 
 

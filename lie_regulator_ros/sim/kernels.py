@@ -479,7 +479,7 @@ def metrics(xr_inv: np.ndarray, rigid: bool, R: tuple, Rd: tuple, om: tuple, oc:
     return att, rerr, math.sqrt(acc)
 
 
-@jit(nogil=True, refcount=False)
+@jit(nogil=True, refcount=False, contract=True)
 def trajectory(p: np.ndarray, refs: np.ndarray, model: tuple, G: np.ndarray,
                y_ring: np.ndarray, j: np.ndarray, ji: np.ndarray, rigid: bool,
                xr_inv: np.ndarray, ref: np.ndarray, w_rec: np.ndarray, k0: int, k1: int,
