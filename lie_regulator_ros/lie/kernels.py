@@ -23,7 +23,7 @@ def cross(a: tuple, b: tuple) -> tuple:
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@jit(inline=True)
+@jit
 def exp(t0: float, t1: float, t2: float) -> tuple:
     """
     Return the exponential of hat(t) as 9 floats (row-major): Rodrigues' formula.
@@ -86,7 +86,7 @@ def log(r: tuple) -> tuple:
     return (g * c0, g * c1, g * c2)
 
 
-@jit(inline=True)
+@jit
 def mul(r: tuple, e: tuple) -> tuple:
     """Return the product R E of two 3 x 3 matrices given as 9 floats (row-major)."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
