@@ -43,7 +43,7 @@ ENABLED = not numba.config.DISABLE_JIT
 def jit(fn: Callable = None, *, parallel: bool = False, inline: bool = False,
         nogil: bool = False, refcount: bool = True, contract: bool = False) -> Callable:
     """
-    Compile `fn` with numba (cached, no fastmath; parallel=True for prange loops).
+    Compile `fn` with numba (cached; parallel=True for prange loops; FMA only if contract).
 
     inline=True inlines the function into its compiled callers at numba's IR level
     (``inline='always'``): no call, and no reference counting of the arrays passed, in the
