@@ -328,7 +328,7 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
             return plant.endpoints_matched() and publishers_matched(loop_nodes)
 
         if not spin_until(executor, lambda: ready() or stop.signum is not None,
-                          timeout=20.0, poll=0.01):
+                          timeout=20.0, poll=0.01, wake=stop.future):
             say('demo: warning: endpoints not all matched after 20 s; starting anyway '
                 '(the watchdog re-publishes lost steps)')
         n_steps = plant.last_step
@@ -351,7 +351,7 @@ def _run_lockstep(path: str, duration: float, stop: SignalStop, *, run_dir: Opti
                     plant.finished or stop.signum is not None
                     or plant.k >= next_report * n_steps
                     or (deadline is not None and time.perf_counter() > deadline)),
-                    poll=0.05, wake=plant.finished_future)
+                    poll=0.05, wake=(plant.finished_future, stop.future))
                 if plant.k >= next_report * n_steps:
                     wall = time.perf_counter() - start
                     say(f'demo: t = {plant.steps.time_of(plant.k):8.2f} s  '

@@ -56,17 +56,18 @@ def make_executor(context: Context, kind: str = DEFAULT_EXECUTOR) -> Executor:
 
 
 def spin_until(executor: Executor, done: Callable[[], bool], timeout: Optional[float] = None,
-               poll: float = 0.1, wake: Optional[Future] = None) -> bool:
+               poll: float = 0.1, wake: Union[None, Future, Iterable[Future]] = None) -> bool:
     """
     Spin `executor` until done() or `timeout` seconds (wall) pass; return done().
 
     The executor runs its own loop (``spin_until_future_complete``) instead of one
     Python-level ``spin_once`` per event, whose cost matters at 1 kHz (docs/nodes.md).  A
-    steady-clock timer on the
-    executor's first node checks done() every `poll` s, and the future `wake` (if given)
-    ends the spin when it completes: rclpy 7.1's EventsExecutor does not return at the
-    timeout of ``spin_until_future_complete`` while events keep coming, so neither a
-    deadline nor a stop request can rely on that timeout.
+    steady-clock timer on the executor's first node checks done() every `poll` s, and the
+    future `wake` (or any of several) ends the spin when it completes: rclpy 7.1's
+    EventsExecutor does not return at the timeout of ``spin_until_future_complete`` while
+    events keep coming, so neither a deadline nor a stop request can rely on that timeout.
+    The timer's event also queues behind every event already waiting, so a stop request
+    that must not wait for a backlog completes a `wake` future (:attr:`SignalStop.future`).
     """
     deadline = None if timeout is None else time.monotonic() + timeout
     if done():
@@ -82,11 +83,12 @@ def spin_until(executor: Executor, done: Callable[[], bool], timeout: Optional[f
         if not finished.done():
             finished.set_result(True)
 
+    wakes = [] if wake is None else [wake] if isinstance(wake, Future) else list(wake)
     nodes = executor.get_nodes()
     timer = (nodes[0].create_timer(poll, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
              if nodes else None)
-    if wake is not None:
-        wake.add_done_callback(woken)
+    for future in wakes:
+        future.add_done_callback(woken)
     try:
         while not finished.done():
             left = poll if deadline is None else min(poll, deadline - time.monotonic())
@@ -96,8 +98,8 @@ def spin_until(executor: Executor, done: Callable[[], bool], timeout: Optional[f
     finally:
         if timer is not None:
             nodes[0].destroy_timer(timer)
-        if wake is not None:
-            wake.remove_done_callback(woken)
+        for future in wakes:
+            future.remove_done_callback(woken)
     return done()
 
 
@@ -123,6 +125,12 @@ class SignalStop:
 
     Installed only in the main thread (signal handlers cannot be set elsewhere); the loop
     checks the flag between two spins, so the last step completes and the bag is closed.
+    The signal also completes :attr:`future` (result: the signal number), which ends a
+    :func:`spin_until` given it as `wake` after the callback running then: a check on a
+    timer would wait behind every event already queued (tens of seconds when inputs come
+    faster than the node takes them).  Python runs the handler between two bytecodes of
+    the main thread, possibly inside rclpy's Future (which holds a lock), so the handler
+    only sets an event; a watcher thread completes the future.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -130,23 +138,39 @@ class SignalStop:
     def __init__(self) -> None:
         """Start with no signal received."""
         self.signum: Optional[int] = None
+        self.future = Future()
         self._previous: dict[int, Any] = {}
+        self._arrived = threading.Event()
+        self._watcher: Optional[threading.Thread] = None
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.signum = signum
+        self._arrived.set()
+
+    def _watch(self) -> None:
+        self._arrived.wait()
+        if self.signum is not None and not self.future.done():
+            self.future.set_result(self.signum)
 
     def __enter__(self) -> 'SignalStop':
-        """Install the handlers (main thread only)."""
+        """Install the handlers and start the watcher (main thread only)."""
         if threading.current_thread() is threading.main_thread():
+            self._watcher = threading.Thread(target=self._watch, name='signal-stop',
+                                             daemon=True)
+            self._watcher.start()
             for sig in self.SIGNALS:
                 self._previous[sig] = signal.signal(sig, self._on_signal)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        """Restore the previous handlers."""
+        """Restore the previous handlers, then end the watcher."""
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
         self._previous.clear()
+        if self._watcher is not None:
+            self._arrived.set()
+            self._watcher.join()
+            self._watcher = None
 
     def is_set(self) -> bool:
         """Return whether SIGINT or SIGTERM has come."""
@@ -272,7 +296,7 @@ def run_node(prog: str, description: str, section: Union[str, Sequence[str]],
             ends = [n.finished_future for n in nodes
                     if isinstance(getattr(n, 'finished_future', None), Future)]
             spin_until(executor, lambda: stop.is_set() or not context.ok() or any(
-                future.done() for future in ends))
+                future.done() for future in ends), wake=[stop.future, *ends])
             # Stages on stderr, so that a shutdown that hangs shows where.
             if not stop.is_set() and context.ok():
                 unacked = flush_publishers([p for n in nodes for p in n.publishers],

@@ -387,7 +387,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
                 return 2
             executor = make_executor(context, options.executor)
             executor.add_node(recorder)
-            spin_until(executor, lambda: stop.is_set() or not context.ok())
+            spin_until(executor, lambda: stop.is_set() or not context.ok(), wake=stop.future)
             if context.ok():
                 # Take what was already delivered: until 0.1 s pass without a message.
                 drain(executor, lambda: recorder.message_count, quiet=0.1, limit=2.0)

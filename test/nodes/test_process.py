@@ -12,8 +12,11 @@ one period on, not a repeat; a tick whole periods behind the least late grid cou
 periods as missed.
 """
 
+import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -22,6 +25,7 @@ from rclpy.task import Future
 
 from lie_regulator_ros.nodes.process import close
 from lie_regulator_ros.nodes.process import make_executor
+from lie_regulator_ros.nodes.process import SignalStop
 from lie_regulator_ros.nodes.process import spin_until
 from lie_regulator_ros.nodes.timing import RealtimeTicker
 
@@ -121,6 +125,44 @@ def test_spin_until_returns_while_the_executor_stays_busy(ros_context, kind, mon
         assert count[0] > start                 # the echoes went on meanwhile
         assert clock.reads
     finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('kind', ['events', 'single'])
+def test_a_signal_ends_the_spin_without_the_poll_timer(ros_context, kind):
+    # The EventsExecutor queues the event of spin_until's poll timer behind every event
+    # already waiting, so under a backlog a check of the signal flag there comes late.  Here
+    # the timer never fires (poll 1 h) while a message that re-publishes itself keeps the
+    # executor busy; the signal, sent from the 100th echo, must end the spin through
+    # SignalStop.future.  The guard future ends it after 60 s if it does not (a failure).
+    from std_msgs.msg import Int64
+    node = rclpy.create_node('spin_until_signal', context=ros_context)
+    pub = node.create_publisher(Int64, 'echo', 10)
+    echoes = [0]
+
+    def echo(msg):
+        echoes[0] += 1
+        if echoes[0] == 100:
+            os.kill(os.getpid(), signal.SIGINT)
+        pub.publish(msg)
+
+    node.create_subscription(Int64, 'echo', echo, 10)
+    executor = make_executor(ros_context, kind)
+    executor.add_node(node)
+    guard = Future()
+    timer = threading.Timer(60.0, lambda: guard.set_result(True))
+    try:
+        assert spin_until(executor, lambda: pub.get_subscription_count() == 1, timeout=10.0)
+        pub.publish(Int64())
+        timer.start()
+        with SignalStop() as stop:
+            assert spin_until(executor, stop.is_set, poll=3600.0, wake=[stop.future, guard])
+        assert not guard.done(), 'the signal did not end the spin'
+        assert stop.signum == signal.SIGINT and stop.future.result() == signal.SIGINT
+        assert echoes[0] >= 100
+    finally:
+        timer.cancel()
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
 
