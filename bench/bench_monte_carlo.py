@@ -71,11 +71,16 @@ def child(n: int, duration: float, dt: float, check: int) -> dict:
             'final_metrics': [_final_metrics(traj, i) for i in range(min(check, n))]}
 
 
+def child_command(n: int, duration: float, dt: float, check: int) -> list[str]:
+    """Return the command line that runs :func:`child` in a fresh interpreter."""
+    return [sys.executable, str(harness.BENCH_DIR / 'bench_monte_carlo.py'), '--child',
+            str(n), repr(duration), repr(dt), str(check)]
+
+
 def run_child(n: int, duration: float, dt: float, check: int, env=None) -> dict:
     """Run :func:`child` in a subprocess (optionally with a modified environment)."""
-    cmd = [sys.executable, str(harness.BENCH_DIR / 'bench_monte_carlo.py'), '--child',
-           str(n), repr(duration), repr(dt), str(check)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False,
+    proc = subprocess.run(child_command(n, duration, dt, check), capture_output=True,
+                          text=True, env=env, check=False,
                           cwd=str(harness.REPO_DIR))
     if proc.returncode != 0:
         raise RuntimeError(f'child {n} failed:\n{proc.stderr[-2000:]}')

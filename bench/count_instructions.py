@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 
+import bench_monte_carlo
 import harness
 
 STEPS = 100   # 1 s at dt 0.01
@@ -37,8 +38,7 @@ def count(n: int, slp: bool, cache_dir: str) -> int:
            # the ROS wheels' bootstrapper re-executes the interpreter; JIT code needs the
            # self-modifying-code check
            '--trace-children=yes', '--smc-check=all-non-file',
-           sys.executable, str(harness.BENCH_DIR / 'bench_monte_carlo.py'), '--child', str(n),
-           '1.0', '0.01', '1']
+           *bench_monte_carlo.child_command(n, 1.0, 0.01, 1)]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False,
                           cwd=str(harness.REPO_DIR))
     refs = re.findall(r'I\s+refs:\s+([\d,]+)', proc.stderr)

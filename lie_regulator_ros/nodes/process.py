@@ -149,7 +149,7 @@ class SignalStop:
 
     def _watch(self) -> None:
         self._arrived.wait()
-        if self.signum is not None and not self.future.done():
+        if self.signum is not None:
             self.future.set_result(self.signum)
 
     def __enter__(self) -> 'SignalStop':
