@@ -8,6 +8,7 @@ on SIGINT/SIGTERM); the demo, the recorder and the replay tools use its pieces
 
 import argparse
 import faulthandler
+import queue
 import signal
 import sys
 import threading
@@ -129,8 +130,11 @@ class SignalStop:
     :func:`spin_until` given it as `wake` after the callback running then: a check on a
     timer would wait behind every event already queued (tens of seconds when inputs come
     faster than the node takes them).  Python runs the handler between two bytecodes of
-    the main thread, possibly inside rclpy's Future (which holds a lock), so the handler
-    only sets an event; a watcher thread completes the future.
+    the main thread, possibly inside rclpy's Future (which holds a lock) or inside the
+    handler itself when a second signal follows (Ctrl-C under `ros2 launch`: the terminal's
+    SIGINT, then launch's), so the handler takes no lock: it puts the signal number on a
+    :class:`queue.SimpleQueue`, whose put is reentrant (a lock-taking ``Event.set`` there
+    deadlocked on a second SIGINT), and a watcher thread completes the future.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -140,17 +144,17 @@ class SignalStop:
         self.signum: Optional[int] = None
         self.future = Future()
         self._previous: dict[int, Any] = {}
-        self._arrived = threading.Event()
+        self._arrived: queue.SimpleQueue[Optional[int]] = queue.SimpleQueue()
         self._watcher: Optional[threading.Thread] = None
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.signum = signum
-        self._arrived.set()
+        self._arrived.put(signum)
 
     def _watch(self) -> None:
-        self._arrived.wait()
-        if self.signum is not None:
-            self.future.set_result(self.signum)
+        signum = self._arrived.get()
+        if signum is not None:
+            self.future.set_result(signum)
 
     def __enter__(self) -> 'SignalStop':
         """Install the handlers and start the watcher (main thread only)."""
@@ -168,7 +172,7 @@ class SignalStop:
             signal.signal(sig, handler)
         self._previous.clear()
         if self._watcher is not None:
-            self._arrived.set()
+            self._arrived.put(None)
             self._watcher.join()
             self._watcher = None
 

@@ -22,6 +22,7 @@ import time
 import pytest
 import rclpy
 from rclpy.task import Future
+from std_msgs.msg import Int64
 
 from lie_regulator_ros.nodes.process import close
 from lie_regulator_ros.nodes.process import make_executor
@@ -94,7 +95,6 @@ def test_spin_until_runs_callbacks_stops_on_wake_and_times_out(ros_context, kind
 def test_spin_until_returns_while_the_executor_stays_busy(ros_context, kind, monkeypatch):
     # A message that re-publishes itself keeps the executor busy without a pause; rclpy
     # 7.1's EventsExecutor then never returns at a spin_until_future_complete timeout.
-    from std_msgs.msg import Int64
     node = rclpy.create_node('spin_until_busy', context=ros_context)
     pub = node.create_publisher(Int64, 'ping', 10)
     count = [0]
@@ -136,7 +136,6 @@ def test_a_signal_ends_the_spin_without_the_poll_timer(ros_context, kind):
     # the timer never fires (poll 1 h) while a message that re-publishes itself keeps the
     # executor busy; the signal, sent from the 100th echo, must end the spin through
     # SignalStop.future.  The guard future ends it after 60 s if it does not (a failure).
-    from std_msgs.msg import Int64
     node = rclpy.create_node('spin_until_signal', context=ros_context)
     pub = node.create_publisher(Int64, 'echo', 10)
     echoes = [0]
@@ -214,6 +213,83 @@ def test_close_watchdog_ends_a_hung_teardown_with_stacks(ros_env):
     assert done.returncode == 1, (done.returncode, done.stdout, done.stderr)
     assert 'close returned' not in done.stdout and 'nodes destroyed' not in done.stdout
     assert 'Timeout' in done.stderr and 'in destroy_node' in done.stderr, done.stderr
+
+
+NESTED_SIGNALS = '''
+import os
+import signal
+import sys
+import time
+
+from lie_regulator_ros.nodes.process import SignalStop
+
+handler = SignalStop._on_signal
+sent = [0]
+running = [0]
+nested = [0]
+
+
+def counted(self, signum, frame):
+    # The installed handler, counting how many of its runs overlap.
+    running[0] += 1
+    nested[0] = max(nested[0], running[0])
+    try:
+        handler(self, signum, frame)
+    finally:
+        running[0] -= 1
+
+
+def inside_handler(frame):
+    while frame is not None:
+        if frame.f_code is handler.__code__:
+            return True
+        frame = frame.f_back
+    return False
+
+
+def trace(frame, event, arg):
+    # Every line the handler runs, or what it calls, sends one more SIGINT (20 at most);
+    # Python runs it as a nested handler at its next check, inside the one running.
+    if not inside_handler(frame):
+        return None
+    if event == 'line' and sent[0] < 20:
+        sent[0] += 1
+        os.kill(os.getpid(), signal.SIGINT)
+    return trace
+
+
+SignalStop._on_signal = counted
+with SignalStop() as stop:
+    sys.settrace(trace)
+    os.kill(os.getpid(), signal.SIGINT)
+    for _ in range(1000):
+        pass
+    sys.settrace(None)
+    end = time.monotonic() + 30.0
+    while not stop.future.done() and time.monotonic() < end:
+        time.sleep(0.01)
+print('signum', stop.signum, 'future', stop.future.done() and stop.future.result(),
+      'sent', sent[0], 'nested', nested[0])
+'''
+
+
+def test_a_second_signal_inside_the_handler_does_not_deadlock(ros_env):
+    # Ctrl-C under `ros2 launch` sends a node two SIGINTs (the terminal's, then launch's), so
+    # the handler can be interrupted by itself.  Here every line the handler runs (and what
+    # it calls) sends another SIGINT.  A handler that took a lock (threading.Event.set did)
+    # blocked the main thread forever on the lock it held; the subprocess's timeout is the
+    # failure.
+    try:
+        done = subprocess.run([sys.executable, '-c', NESTED_SIGNALS], env=ros_env, timeout=60,
+                              stdin=subprocess.DEVNULL, capture_output=True, text=True)
+    except subprocess.TimeoutExpired as err:
+        raise AssertionError('the signal handler deadlocked on a nested SIGINT') from err
+    assert done.returncode == 0, (done.returncode, done.stdout, done.stderr)
+    words = done.stdout.split()
+    got = dict(zip(words[::2], words[1::2]))
+    assert got['signum'] == str(int(signal.SIGINT)), done.stdout
+    assert got['future'] == str(int(signal.SIGINT)), done.stdout
+    assert int(got['nested']) >= 2, f'no handler ran inside another: {done.stdout}'
 
 
 def test_close_without_a_hang_reports_every_stage(ros_context):
