@@ -183,8 +183,9 @@ class SignalStop:
 
 #: Seconds a process's ROS teardown (executor, nodes, context) may take.  Past them the
 #: process prints every thread's stack to stderr and exits with status 1 instead of hanging:
-#: a teardown blocked inside rclpy/Fast DDS was seen once in about 700 SIGINTs here
-#: (docs/nodes.md, "Shutdown"); a clean one takes well under a second.
+#: Fast DDS 2.14.5 (the PyPI wheel) can spin for ever, holding the GIL, when the deletion of
+#: the participant meets a discovery callback (docs/nodes.md, "Signals and exit codes"); a
+#: clean teardown takes well under a second.
 TEARDOWN_GRACE_S = 20.0
 
 
