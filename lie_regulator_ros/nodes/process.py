@@ -132,9 +132,10 @@ class SignalStop:
     faster than the node takes them).  Python runs the handler between two bytecodes of
     the main thread, possibly inside rclpy's Future (which holds a lock) or inside the
     handler itself when a second signal follows (Ctrl-C under `ros2 launch`: the terminal's
-    SIGINT, then launch's), so the handler takes no lock: it puts the signal number on a
-    :class:`queue.SimpleQueue`, whose put is reentrant (a lock-taking ``Event.set`` there
-    deadlocked on a second SIGINT), and a watcher thread completes the future.
+    SIGINT, then launch's), so the handler takes no lock (the second run would wait for
+    ever on the lock the first holds): it puts the signal number on a
+    :class:`queue.SimpleQueue`, whose put is reentrant, and a watcher thread completes the
+    future.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)

@@ -7,6 +7,8 @@ clock, which these tests replace by a stepped clock that moves only in the test'
 (1/128 s per timer tick, 1/1024 s per echoed message): a timeout then means so many
 callbacks, however loaded the machine, and the tests check which callbacks ran before the
 spin returned, never how long it took (bench/bench_spin_until.py measures that).
+SignalStop's handler is interrupted by further SIGINTs at every line it runs and must still
+complete its future.
 RealtimeTicker is fed tick times with known latencies: a tick less late than the first is
 one period on, not a repeat; a tick whole periods behind the least late grid counts those
 periods as missed.
