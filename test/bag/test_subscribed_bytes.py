@@ -134,7 +134,7 @@ sys.stdin.readline()
 while min(p.get_subscription_count() for p in pubs) < 1:
     time.sleep(0.02)
 for k in range(int(sys.argv[1])):
-    for pub in pubs:
+    for pub in (pubs if k % 2 == 0 else pubs[::-1]):   # forward, then backward
         pub.publish(serialize_message(Float64(data=float(k))))
 print('sent', flush=True)
 sys.stdin.readline()
@@ -148,33 +148,48 @@ def test_several_subscribed_topics_are_written_in_log_time_order(tmp_path, ros_c
     """
     Four topics from another process, taken by the SingleThreadedExecutor topic by topic.
 
-    Its callbacks take the topics' queues in an order that is not the receive order
-    (seconds apart under load); the reorder window puts the file back in log-time order.
+    The burst is queued whole before the executor spins; the executor then takes one message
+    per topic and round, in the one order it keeps the subscriptions in.  The publisher
+    sends the rounds forward and backward in turn, so that whatever that order, every other
+    round is taken out of receive order: a recorder without a window (the twin) writes
+    backward steps, the one with a window none.  The window (10 s) is thousands of times
+    what the rounds span, and the backlog drains in seconds, so a slow machine cannot make
+    a message late.  (Spinning during the burst, the executor lets some topics fall seconds
+    behind, by an amount that grows with the machine's load: docs/bags.md.)
     """
     env = dict(ros_env)
     env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
-    count = 3000
+    count = 500
     proc = subprocess.Popen([sys.executable, '-c', BURST, str(count)], env=env, text=True,
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-    bag = tmp_path / 'bag'
-    recorder = Recorder(bag_path=str(bag), poll_period=0.05, chunk_size=4096,
-                        reorder_window=10.0, context=ros_context)
-    executor.add_node(recorder)
+    bags = {window: tmp_path / f'bag_{window:g}' for window in (10.0, 0.0)}
+    recorders = {window: Recorder(bag_path=str(bag), poll_period=0.05, chunk_size=4096,
+                                  reorder_window=window, context=ros_context)
+                 for window, bag in bags.items()}
+    for recorder in recorders.values():
+        executor.add_node(recorder)
     topics = [f'{NS}/order_{i}' for i in range(4)]
     try:
         assert proc.stdout.readline().strip() == 'ready'
-        assert spin_until(executor, lambda: set(topics) <= set(recorder.subscribed_topics),
-                          timeout=30)
+        assert spin_until(executor, lambda: all(set(topics) <= set(r.subscribed_topics)
+                                                for r in recorders.values()), timeout=30)
         proc.stdin.write('go\n')
         proc.stdin.flush()
-        assert spin_until(executor, lambda: recorder.message_count == 4 * count, timeout=120)
-        recorder.close()
+        assert proc.stdout.readline().strip() == 'sent'     # all queued, none taken yet
+        assert spin_until(executor, lambda: all(r.message_count == 4 * count
+                                                for r in recorders.values()), timeout=120)
+        for recorder in recorders.values():
+            recorder.close()
     finally:
-        recorder.destroy_node()
+        for recorder in recorders.values():
+            recorder.destroy_node()
         _finish(proc)
+    unordered = bag_info(bags[0.0])['log_time_order']
+    assert unordered['messages'] == 4 * count and unordered['backward_steps'] > 0
+    bag = bags[10.0]
     order = bag_info(bag)['log_time_order']
     assert order['messages'] == 4 * count and order['chunks'] > 10
-    assert recorder._writer.late_messages == 0
+    assert recorders[10.0]._writer.late_messages == 0
     assert order['backward_steps'] == 0 and order['overlapping_chunks'] == 0
     reader = BagReader(bag)
     for topic in topics:
