@@ -59,7 +59,7 @@ from .process import EXECUTORS
 from .process import make_executor
 from .process import SignalStop
 from .process import spin_until
-from .qos import lockstep_qos
+from .qos import observer_qos
 from .recorder_node import Recorder
 from .regulator_node import RegulatorNode
 from .timing import StepClock
@@ -75,7 +75,9 @@ class LoopMonitor(Node):
     Always: ground_truth/attitude (R), reference/attitude (R_d), regulator/metrics and
     regulator/internal_model (in arrival order: one message per step).  full=True also:
     imu (rate), the command topic, measurements/direction_<i> (y).  Everything keyed by
-    the step index of the stamp (t_k = start_time + k dt).
+    the step index of the stamp (t_k = start_time + k dt).  Its reader histories
+    (:func:`~lie_regulator_ros.nodes.qos.observer_qos`) let it fall 5000 messages per topic
+    behind the loop, a stall of seconds, without losing a step.
     """
 
     def __init__(self, steps: StepClock, *, context: Context, nu: int = 2,
@@ -92,7 +94,7 @@ class LoopMonitor(Node):
         self.y: dict[int, dict[int, np.ndarray]] = {}
         self.metrics: list[list[float]] = []
         self.delta: list[np.ndarray] = []
-        qos = lockstep_qos()
+        qos = observer_qos()     # falls behind a burst or a stall without losing a step
         self.create_subscription(QuaternionStamped, 'ground_truth/attitude',
                                  self._quat(self.truth), qos)
         self.create_subscription(QuaternionStamped, 'reference/attitude',

@@ -30,6 +30,23 @@ def command_qos(timing: str) -> QoSProfile:
                       durability=DurabilityPolicy.VOLATILE)
 
 
+#: Reader history depth of an observer of the loop (LoopMonitor): how many messages per topic
+#: it may fall behind without losing one.  A reliable sample is acknowledged once it is in
+#: the reader's history, so that history, not the publishers' keep_last 10, is the bound:
+#: starved under two busy loops, a monitor with depth 10 lost 400-700 of a 10 001-step run
+#: (test_multiprocess), and none with a deep history (test_qos: a burst published before
+#: any callback runs).  5000 is Fast DDS's default reader ``max_samples``, which caps a
+#: deeper keep_last: a reader of depth 20 000 refused what came after its first 5000.
+OBSERVER_DEPTH = 5000
+
+
+def observer_qos() -> QoSProfile:
+    """Return an observer's QoS: reliable, keep_last :data:`OBSERVER_DEPTH`, volatile."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=OBSERVER_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 def monitor_qos() -> QoSProfile:
     """Return the monitoring QoS (internal model, metrics, diagnostics): reliable, 10."""
     return lockstep_qos()

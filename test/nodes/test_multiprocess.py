@@ -180,11 +180,11 @@ def test_processes_converge_and_exit_cleanly(ros_context, ros_env, configuration
         monitor.destroy_node()
 
     ks, err = monitor.attitude_error()
-    # The monitor, a Python subscriber here, misses steps when it cannot keep up: the
-    # publishers' reliable keep_last 10 histories then overwrite what it has not
-    # acknowledged (one process runs at 3-5 k steps/s; a loaded 2-core machine starved it of
-    # half a three-process run).  The comparison needs the whole horizon, not every step:
-    # observed steps in every 5 s of simulated time, up to step n (the start: below).
+    # The monitor, a Python subscriber here, falls behind the loop when the machine starves
+    # it (one process runs at 3-5 k steps/s); its reader histories hold 5000 steps
+    # (observer_qos), seconds of such a stall.  The comparison needs the whole horizon, not
+    # every step: observed steps in every 5 s of simulated time, up to step n (the start:
+    # below).
     print(f'observed {len(ks)} of {n + 1} steps')
     missing = sorted(set(range(n // WINDOW + 1)) - set((ks // WINDOW).tolist()))
     unseen = [(w * WINDOW, w * WINDOW + WINDOW - 1) for w in missing]
