@@ -69,18 +69,12 @@ from std_msgs.msg import Float64MultiArray
 from std_msgs.msg import MultiArrayDimension
 
 from lie_regulator_ros.nodes.process import make_executor as package_make_executor
+from lie_regulator_ros.nodes.qos import lockstep_qos      # the loop's own QoS
 
 NS = 1_000_000_000
 #: Executors tried by the benchmark (names as in the report).
 EXECUTOR_KINDS = ('events', 'single', 'multi')
 IGNORED_TOPICS = ('/rosout', '/parameter_events')
-
-
-def lockstep_qos() -> QoSProfile:
-    """Return the loop's lockstep QoS: reliable, keep_last 10, volatile."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
 
 
 @dataclass(frozen=True)

@@ -9,9 +9,18 @@ from rclpy.qos import ReliabilityPolicy
 from .timing import LOCKSTEP
 
 
+#: History depth of the loop's reliable publishers (lockstep topics, monitoring topics).
+#: A reader in another process gets the samples through its transport's queue (the shared-
+#: memory port holds 512 by default); what overflows while the reader is stalled comes back
+#: only by retransmission from the publisher's history, so this depth is the number of
+#: messages per topic a stalled reader may fall behind without losing one.  The loop itself
+#: needs one: only one message per topic is ever in flight.
+LOOP_DEPTH = 1000
+
+
 def lockstep_qos() -> QoSProfile:
-    """Return reliable, keep_last 10, volatile: no step is lost once matched."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+    """Return reliable, keep_last :data:`LOOP_DEPTH`, volatile: nothing lost once matched."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOOP_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
@@ -22,7 +31,7 @@ def sensor_qos(timing: str) -> QoSProfile:
 
 
 def command_qos(timing: str) -> QoSProfile:
-    """Return the command QoS: lockstep reliable depth 10, real-time reliable depth 1."""
+    """Return the command QoS: lockstep as :func:`lockstep_qos`, real-time reliable depth 1."""
     if timing == LOCKSTEP:
         return lockstep_qos()
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -32,8 +41,9 @@ def command_qos(timing: str) -> QoSProfile:
 
 #: Reader history depth of an observer of the loop (LoopMonitor): how many messages per topic
 #: it may fall behind without losing one.  A reliable sample is acknowledged once it is in
-#: the reader's history, so that history, not the publishers' keep_last 10, is the bound:
-#: starved under two busy loops, a monitor with depth 10 lost 400-700 of a 10 001-step run
+#: the reader's history, so for a reader whose callbacks starve while its DDS threads run
+#: (a Python observer) that history, whatever the publishers' depth, is the bound: starved
+#: under two busy loops, a monitor with depth 10 lost 400-700 of a 10 001-step run
 #: (test_multiprocess), and none with a deep history (test_qos: a burst published before
 #: any callback runs).  5000 is Fast DDS's default reader ``max_samples``, which caps a
 #: deeper keep_last: a reader of depth 20 000 refused what came after its first 5000.
@@ -48,5 +58,5 @@ def observer_qos() -> QoSProfile:
 
 
 def monitor_qos() -> QoSProfile:
-    """Return the monitoring QoS (internal model, metrics, diagnostics): reliable, 10."""
+    """Return the monitoring QoS (internal model, metrics, diagnostics): :func:`lockstep_qos`."""
     return lockstep_qos()

@@ -1,20 +1,29 @@
 """
-The loop's QoS: an observer's reader history is what it may fall behind by.
+The loop's QoS: what a reader that falls behind may lose.
 
-Two nodes of one process; the publisher has the loop's reliable keep_last 10 (the plant's,
-the exosystem's and the regulator's), the burst is published before any callback runs (a
-starved observer).  The observer's history (:func:`observer_qos`) keeps the last
-:data:`OBSERVER_DEPTH` messages of it, a reader with the loop's own depth 10 only the last
-ten: the reader's depth, not the publisher's, bounds what is lost.
+Two bounds, one per side.  In one process (Fast DDS delivers into the reader's history at
+once) the reader's own depth bounds it: a burst published before any callback runs reaches
+an :func:`observer_qos` reader as its last :data:`OBSERVER_DEPTH` messages (Fast DDS's
+default reader ``max_samples``), a reader of depth 10 as its last ten, whatever the
+publisher's depth.  A reader in another process gets the samples through its
+shared-memory port, whose queue overflows while the process is stopped: what overflowed
+comes back by retransmission from the publisher's history, :data:`LOOP_DEPTH` deep
+(with depth 10 the stopped reader got 521 of 900).
 """
 
+import signal
+import subprocess
+import sys
 import time
 
 from lie_regulator_ros.nodes.process import spin_until
 from lie_regulator_ros.nodes.qos import lockstep_qos
+from lie_regulator_ros.nodes.qos import LOOP_DEPTH
 from lie_regulator_ros.nodes.qos import OBSERVER_DEPTH
 from lie_regulator_ros.nodes.qos import observer_qos
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
 from std_msgs.msg import Float64
 
 EXTRA = 500
@@ -27,7 +36,7 @@ def test_a_starved_observer_keeps_a_burst_up_to_its_depth(ros_context, executor)
     observer.create_subscription(Float64, 'burst', lambda m: deep.append(m.data),
                                  observer_qos())
     observer.create_subscription(Float64, 'burst', lambda m: shallow.append(m.data),
-                                 lockstep_qos())
+                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     publisher = publisher_node.create_publisher(Float64, 'burst', lockstep_qos())
     try:
         deadline = time.monotonic() + 30.0
@@ -47,3 +56,61 @@ def test_a_starved_observer_keeps_a_burst_up_to_its_depth(ros_context, executor)
     last = [float(k) for k in range(OBSERVER_DEPTH + EXTRA)]
     assert deep == last[-OBSERVER_DEPTH:]
     assert shallow == last[-10:]
+
+
+# The reader in another process: keep_all, as a recorder subscribes.
+READER = """
+import sys
+import time
+import rclpy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+context = rclpy.Context()
+rclpy.init(context=context)
+node = rclpy.create_node('stopped_reader', context=context)
+got = []
+node.create_subscription(Float64, 'stall', lambda m: got.append(m.data), QoSProfile(
+    history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE))
+print('ready', flush=True)
+count = int(sys.argv[1])
+executor = rclpy.executors.SingleThreadedExecutor(context=context)
+executor.add_node(node)
+last, seen = time.monotonic(), 0
+while len(got) < count and time.monotonic() - last < 5.0:    # until 5 s bring nothing
+    executor.spin_once(timeout_sec=0.1)
+    if len(got) != seen:
+        last, seen = time.monotonic(), len(got)
+print(len(got), flush=True)
+"""
+
+
+def test_a_stopped_reader_in_another_process_gets_what_the_publisher_history_holds(
+        ros_context, ros_env):
+    count = LOOP_DEPTH - 100
+    env = dict(ros_env)
+    env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
+    proc = subprocess.Popen([sys.executable, '-c', READER, str(count)], env=env, text=True,
+                            stdout=subprocess.PIPE)
+    node = Node('stall_publisher', context=ros_context, start_parameter_services=False)
+    publisher = node.create_publisher(Float64, 'stall', lockstep_qos())
+    try:
+        assert proc.stdout.readline().strip() == 'ready'
+        deadline = time.monotonic() + 30.0
+        while publisher.get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert publisher.get_subscription_count() == 1
+        time.sleep(0.5)                 # the reader's side matched too
+        proc.send_signal(signal.SIGSTOP)
+        try:
+            for k in range(count):
+                publisher.publish(Float64(data=float(k)))
+            time.sleep(0.5)
+        finally:
+            proc.send_signal(signal.SIGCONT)
+        out = proc.communicate(timeout=60)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        node.destroy_node()
+    assert int(out.split()[-1]) == count, out
