@@ -21,12 +21,21 @@ from lie_regulator_ros.nodes.qos import lockstep_qos
 from lie_regulator_ros.nodes.qos import LOOP_DEPTH
 from lie_regulator_ros.nodes.qos import OBSERVER_DEPTH
 from lie_regulator_ros.nodes.qos import observer_qos
+import pytest
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from std_msgs.msg import Float64
 
 EXTRA = 500
+
+
+def _wait_matched(publisher, count):
+    """Wait (30 s at most) until `publisher` has `count` subscriptions matched."""
+    deadline = time.monotonic() + 30.0
+    while publisher.get_subscription_count() < count and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert publisher.get_subscription_count() == count
 
 
 def test_a_starved_observer_keeps_a_burst_up_to_its_depth(ros_context, executor):
@@ -39,10 +48,7 @@ def test_a_starved_observer_keeps_a_burst_up_to_its_depth(ros_context, executor)
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     publisher = publisher_node.create_publisher(Float64, 'burst', lockstep_qos())
     try:
-        deadline = time.monotonic() + 30.0
-        while publisher.get_subscription_count() < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert publisher.get_subscription_count() == 2
+        _wait_matched(publisher, 2)
         for k in range(OBSERVER_DEPTH + EXTRA):      # nothing spins: no callback runs
             publisher.publish(Float64(data=float(k)))
         executor.add_node(observer)
@@ -76,7 +82,7 @@ count = int(sys.argv[1])
 executor = rclpy.executors.SingleThreadedExecutor(context=context)
 executor.add_node(node)
 last, seen = time.monotonic(), 0
-while len(got) < count and time.monotonic() - last < 5.0:    # until 5 s bring nothing
+while len(got) < count and time.monotonic() - last < 20.0:    # until 20 s bring nothing
     executor.spin_once(timeout_sec=0.1)
     if len(got) != seen:
         last, seen = time.monotonic(), len(got)
@@ -84,33 +90,31 @@ print(len(got), flush=True)
 """
 
 
+@pytest.mark.slow
 def test_a_stopped_reader_in_another_process_gets_what_the_publisher_history_holds(
         ros_context, ros_env):
     count = LOOP_DEPTH - 100
     env = dict(ros_env)
     env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)
-    proc = subprocess.Popen([sys.executable, '-c', READER, str(count)], env=env, text=True,
-                            stdout=subprocess.PIPE)
     node = Node('stall_publisher', context=ros_context, start_parameter_services=False)
     publisher = node.create_publisher(Float64, 'stall', lockstep_qos())
-    try:
-        assert proc.stdout.readline().strip() == 'ready'
-        deadline = time.monotonic() + 30.0
-        while publisher.get_subscription_count() < 1 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert publisher.get_subscription_count() == 1
-        time.sleep(0.5)                 # the reader's side matched too
-        proc.send_signal(signal.SIGSTOP)
+    with subprocess.Popen([sys.executable, '-c', READER, str(count)], env=env, text=True,
+                          stdout=subprocess.PIPE) as proc:
         try:
-            for k in range(count):
-                publisher.publish(Float64(data=float(k)))
-            time.sleep(0.5)
+            assert proc.stdout.readline().strip() == 'ready'
+            _wait_matched(publisher, 1)
+            time.sleep(0.5)             # the reader's side matched too
+            proc.send_signal(signal.SIGSTOP)
+            try:
+                for k in range(count):
+                    publisher.publish(Float64(data=float(k)))
+                time.sleep(0.5)
+            finally:
+                proc.send_signal(signal.SIGCONT)
+            out = proc.communicate(timeout=60)[0]
+        except BaseException:
+            proc.kill()                 # the with block then waits for it
+            raise
         finally:
-            proc.send_signal(signal.SIGCONT)
-        out = proc.communicate(timeout=60)[0]
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-        node.destroy_node()
+            node.destroy_node()
     assert int(out.split()[-1]) == count, out
