@@ -57,10 +57,6 @@ from rclpy.context import Context
 from rclpy.executors import Executor
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
-from rclpy.qos import HistoryPolicy
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
@@ -69,7 +65,10 @@ from std_msgs.msg import Float64MultiArray
 from std_msgs.msg import MultiArrayDimension
 
 from lie_regulator_ros.nodes.process import make_executor as package_make_executor
-from lie_regulator_ros.nodes.qos import lockstep_qos      # the loop's own QoS
+from lie_regulator_ros.nodes.qos import command_qos      # the loop's own QoS profiles
+from lie_regulator_ros.nodes.qos import lockstep_qos
+from lie_regulator_ros.nodes.qos import sensor_qos
+from lie_regulator_ros.nodes.timing import REALTIME
 
 NS = 1_000_000_000
 #: Executors tried by the benchmark (names as in the report).
@@ -324,19 +323,6 @@ class PingRegulator(Node):
 
 
 # ---------------------------------------------------------------------------- real time
-def _sensor_qos() -> QoSProfile:
-    """Return the real-time measurement/reference QoS of the loop (sensor data)."""
-    from rclpy.qos import qos_profile_sensor_data
-    return qos_profile_sensor_data
-
-
-def _command_qos() -> QoSProfile:
-    """Return the real-time command QoS of the loop: reliable, keep_last 1."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-
-
 class RealtimePingSource(Node):
     """
     Real-time floor of the exosystem or the plant: a timer at `period` publishing its set.
@@ -353,7 +339,7 @@ class RealtimePingSource(Node):
         """Create the publishers, the subscriptions (plant) and the timer."""
         super().__init__(role, context=context)
         self.wire = wire = _Wire(serialized)
-        qos = _sensor_qos()
+        qos = sensor_qos(REALTIME)
         if role == 'exosystem':
             topics = [f'reference/direction_{i}' for i in range(shape.nu)] + [
                 'reference/velocity', 'reference/acceleration']
@@ -381,7 +367,7 @@ class RealtimePingSource(Node):
                 self.create_subscription(Vector3Stamped, f'reference/direction_{i}',
                                          lambda msg: None, qos, raw=serialized)
             self.create_subscription(WrenchStamped, 'command/torque', lambda msg: None,
-                                     _command_qos(), raw=serialized)
+                                     command_qos(REALTIME), raw=serialized)
         self.create_timer(period, self._on_timer)
 
     def _on_timer(self) -> None:
@@ -401,12 +387,13 @@ class RealtimePingRegulator(PingRegulator):
         self._k = 0
         self._need = shape.nu + 1
         self._seen: dict = {}
-        qos = _sensor_qos()
+        qos = sensor_qos(REALTIME)
         for i in range(shape.nu):
             self.create_subscription(Vector3Stamped, f'measurements/direction_{i}',
                                      self._on_sample, qos, raw=serialized)
         self.create_subscription(Imu, 'imu', self._on_sample, qos, raw=serialized)
-        self._pub_cmd = self.create_publisher(WrenchStamped, 'command/torque', _command_qos())
+        self._pub_cmd = self.create_publisher(WrenchStamped, 'command/torque',
+                                              command_qos(REALTIME))
         self._pub_delta = self.create_publisher(Float64MultiArray, 'regulator/internal_model',
                                                 lockstep_qos())
         self._pub_metrics = self.create_publisher(Float64MultiArray, 'regulator/metrics',

@@ -18,11 +18,16 @@ from .timing import LOCKSTEP
 LOOP_DEPTH = 1000
 
 
-def lockstep_qos() -> QoSProfile:
-    """Return reliable, keep_last :data:`LOOP_DEPTH`, volatile: nothing lost once matched."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOOP_DEPTH,
+def reliable_qos(depth: int) -> QoSProfile:
+    """Return reliable, keep_last `depth`, volatile: the shape of every reliable profile here."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+def lockstep_qos() -> QoSProfile:
+    """Return reliable, keep_last :data:`LOOP_DEPTH`, volatile: nothing lost once matched."""
+    return reliable_qos(LOOP_DEPTH)
 
 
 def sensor_qos(timing: str) -> QoSProfile:
@@ -34,9 +39,7 @@ def command_qos(timing: str) -> QoSProfile:
     """Return the command QoS: lockstep as :func:`lockstep_qos`, real-time reliable depth 1."""
     if timing == LOCKSTEP:
         return lockstep_qos()
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+    return reliable_qos(1)
 
 
 #: Reader history depth of an observer of the loop (LoopMonitor): how many messages per topic
@@ -52,9 +55,7 @@ OBSERVER_DEPTH = 5000
 
 def observer_qos() -> QoSProfile:
     """Return an observer's QoS: reliable, keep_last :data:`OBSERVER_DEPTH`, volatile."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=OBSERVER_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+    return reliable_qos(OBSERVER_DEPTH)
 
 
 def monitor_qos() -> QoSProfile:
